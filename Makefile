@@ -3,6 +3,12 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# Peers of the benchmark suite, each in its own venv: ROS 2 Kilted (rclpy + Fast DDS)
+# and dora-rs (Python API + CLI) from PyPI, with damn installed editable in each for its
+# codecs and fusion cores. The tests run a tiny chain on each.
+PEERS_ROS2 := .venv-peers-ros2
+PEERS_DORA := .venv-peers-dora
+PEERS      := $(PEERS_ROS2)/.installed $(PEERS_DORA)/.installed
 
 .PHONY: setup test check lint demo bench bench-nav bench-peers clean
 
@@ -17,7 +23,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --no-deps MAVProxy pyserial pynmeagps
 	touch $(STAMP)
 
-test: setup   ## run the whole test suite (unit, property, integration over Zenoh)
+test: setup $(PEERS)  ## run the whole test suite (unit, property, integration over Zenoh, peers)
 	$(PY) -m pytest
 
 check: setup  ## verify: ruff lint + format, mypy strict on src/
@@ -35,9 +41,7 @@ demo: setup   ## the simulated mission: every piece a process over Zenoh on loop
 bench: setup  ## performance figures (see docs/performance.md)
 	$(PY) -m benchmarks
 
-# Peers for side-by-side figures, each in its own venv: ROS 2 Kilted (rclpy + Fast DDS)
-# from PyPI, with damn installed editable for its codecs and fusion cores.
-PEERS_ROS2 := .venv-peers-ros2
+# Peers for side-by-side figures, each in its own venv (see the variables above).
 
 $(PEERS_ROS2)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(PEERS_ROS2)
@@ -46,7 +50,14 @@ $(PEERS_ROS2)/.installed: pyproject.toml
 	$(PEERS_ROS2)/bin/python -m pip install -q -e .
 	touch $@
 
-bench-peers: setup $(PEERS_ROS2)/.installed  ## the chain on damn vs ROS 2 rclpy, one run (needs root: netns)
+$(PEERS_DORA)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(PEERS_DORA)
+	$(PEERS_DORA)/bin/python -m pip install -q --upgrade pip
+	$(PEERS_DORA)/bin/python -m pip install -q dora-rs dora-rs-cli
+	$(PEERS_DORA)/bin/python -m pip install -q -e .
+	touch $@
+
+bench-peers: setup $(PEERS)  ## the chain on damn vs ROS 2 rclpy and dora-rs, one run (needs root: netns)
 	$(PY) -m benchmarks --only peers --out out/bench-peers
 
 bench-nav: setup  ## navigation benchmark: strategies x scenarios (docs/navigation.md)

@@ -121,18 +121,26 @@ class Children:
         *,
         env: dict[str, str] | None = None,
         stdin_pipe: bool = False,
+        program: Sequence[str] | None = None,
+        base_env: dict[str, str] | None = None,
     ) -> subprocess.Popen[bytes]:
-        """Start ``python ARGS``; stdout is piped (results), stderr goes to ``<name>.log``."""
-        full_env = dict(os.environ)
-        full_env["PYTHONUNBUFFERED"] = "1"
-        full_env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(ROOT), full_env.get("PYTHONPATH", "")) if p
-        )
+        """Start ``PROGRAM ARGS`` (by default this Python, with the repository on its
+        path); stdout is piped (results), stderr goes to ``<name>.log``. ``base_env``
+        replaces this process's environment (used as given); ``env`` is added on top."""
+        if base_env is None:
+            full_env = dict(os.environ)
+            full_env["PYTHONUNBUFFERED"] = "1"
+            full_env["PYTHONPATH"] = os.pathsep.join(
+                p for p in (str(ROOT), full_env.get("PYTHONPATH", "")) if p
+            )
+        else:
+            full_env = dict(base_env)
         if env:
             full_env.update(env)
+        argv = [*((sys.executable,) if program is None else program), *args]
         with (self.log_dir / f"{name}.log").open("wb") as err:
             proc = subprocess.Popen(
-                [sys.executable, *args],
+                argv,
                 cwd=ROOT,
                 env=full_env,
                 stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL,

@@ -1,0 +1,339 @@
+"""The chain's application logic, free of any middleware, for the peer implementations.
+
+The ROS 2 (:mod:`benchmarks.peer_ros`) and dora-rs (:mod:`benchmarks.peer_dora`) chains
+are thin adapters around these classes, so that only the runtime and the middleware
+differ from damn's chain (:mod:`benchmarks.chain`): the same vote arrays and wire bytes
+(damn's msgspec messages), the same fusion cores, the same bridge limits and watchdog,
+the same recorder lines, the same measurement window. Payloads in and out are ``bytes``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import socket
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from benchmarks import cpu_seconds
+from benchmarks.chain import (
+    ARBITER_RATE_HZ,
+    BG_RATE_HZ,
+    BG_WIDTH,
+    BINS,
+    INTERVAL_S,
+    LEVELS,
+    MAX_CURVATURE,
+    PROBE,
+    PROBE_WIDTH,
+    SPEED,
+    SPEED_BEHAVIOR,
+    Change,
+    Cmd,
+    Decoder,
+    background_names,
+    bridge_params,
+    expected_curvatures,
+    probe_level,
+    turn_config,
+    window_result,
+)
+
+MIN_INTERVAL_NS = 2_000_000  # on arrival: at most one cycle per 2 ms, as damn's arbiter
+VOTE_RATE_HZ = BG_RATE_HZ
+
+
+def turn_sources(n: int) -> list[str]:
+    return [PROBE, *background_names(n)]
+
+
+class VoteSender:
+    """Encodes one behavior's votes as damn's wire messages (header, seq, stamp)."""
+
+    def __init__(self, name: str) -> None:
+        from damn.behavior import space_spec
+        from damn.messages import Codec, Pose2D, SpeedVotes, TurnVotes
+        from damn.spaces import curvature_space
+
+        self.name = name
+        self.instance = f"{socket.gethostname()}:{os.getpid()}"
+        self.origin = Pose2D(x=0.0, y=0.0, theta=0.0)
+        self.space = curvature_space(BINS, MAX_CURVATURE)
+        self.spec = space_spec(self.space)
+        self.turn_codec: Codec[TurnVotes] = Codec(TurnVotes)
+        self.speed_codec: Codec[SpeedVotes] = Codec(SpeedVotes)
+        self.seq = 0
+
+    def _header(self) -> Any:
+        from damn.messages import VoteHeader
+
+        self.seq += 1
+        return VoteHeader(
+            source=self.name,
+            seq=self.seq,
+            stamp_ns=time.time_ns(),
+            pose=self.origin,
+            instance=self.instance,
+        )
+
+    def turn(self, votes: Any) -> bytes:
+        import numpy as np
+
+        from damn.messages import TurnVotes, pack_f32
+
+        a = np.clip(np.asarray(votes, dtype=np.float64), -1.0, 1.0)  # as TurnBehavior does
+        return self.turn_codec.encode(
+            TurnVotes(header=self._header(), space=self.spec, votes=pack_f32(a))
+        )
+
+    def speed(self) -> bytes:
+        from damn.messages import SpeedVotes
+
+        return self.speed_codec.encode(SpeedVotes(header=self._header(), max_speed=SPEED))
+
+    def bump(self, desired: float) -> Any:
+        from damn.spaces import bump
+
+        return bump(self.space, desired, BG_WIDTH)
+
+
+class ProbeSchedule:
+    """The probe's votes and random intervals (:class:`benchmarks.chain.Probe`)."""
+
+    def __init__(self, sender: VoteSender, seed: int) -> None:
+        from damn.spaces import bump
+
+        self.sender = sender
+        self.shapes = [bump(sender.space, v, PROBE_WIDTH) for v in LEVELS]
+        self.rng = random.Random(seed)
+        self.k = 0
+
+    def interval(self) -> float:
+        return self.rng.uniform(*INTERVAL_S)
+
+    def next_vote(self) -> bytes:
+        data = self.sender.turn(self.shapes[self.k % len(self.shapes)])
+        self.k += 1
+        return data
+
+
+class ArbiterLogic:
+    """The drive arbiter of :class:`damn.arbiter.ArbiterNode` without its runtime.
+
+    Keeps the newest raw vote per source, decodes only those per cycle, fuses with
+    damn's pure cores and returns what ``ArbiterNode`` publishes, as ``(output, bytes)``
+    with outputs ``cmd_turn``, ``cmd_speed``, ``report_turn``, ``report_speed`` and
+    ``drive``. On arrival it cycles at most every 2 ms, with a 50 Hz fallback.
+    """
+
+    OUTPUTS = ("cmd_turn", "cmd_speed", "report_turn", "report_speed", "drive")
+
+    def __init__(self, n: int, mode: str) -> None:
+        from damn.arbiter import ArbiterConfig, SpeedCore, TurnCore
+        from damn.messages import (
+            ArbiterReport,
+            Codec,
+            DriveCommand,
+            SpeedCommand,
+            SpeedVotes,
+            TurnCommand,
+            TurnVotes,
+        )
+
+        self.cores: list[Any] = [
+            TurnCore("turn", ArbiterConfig(**turn_config(n))),
+            SpeedCore("speed", ArbiterConfig.model_validate({"max_speed": 2.0})),
+        ]
+        self.vote_codecs: list[Any] = [Codec(TurnVotes), Codec(SpeedVotes)]
+        self.pending: list[dict[str, bytes]] = [{}, {}]
+        self.sources = [turn_sources(n), [SPEED_BEHAVIOR]]
+        self.on_arrival = mode == "arrival"
+        self.period_ns = int(1e9 / ARBITER_RATE_HZ)
+        self.last_ns = 0
+        self.cycles = 0
+        self.tc: Codec[TurnCommand] = Codec(TurnCommand)
+        self.sc: Codec[SpeedCommand] = Codec(SpeedCommand)
+        self.rc: Codec[ArbiterReport] = Codec(ArbiterReport)
+        self.dc: Codec[DriveCommand] = Codec(DriveCommand)
+        self._types = (TurnCommand, SpeedCommand, DriveCommand)
+
+    def offer(self, core: int, source: str, data: bytes) -> float | None:
+        """Keep a vote; on arrival, the delay (s) before the next cycle (0: now), else None."""
+        self.pending[core][source] = data
+        if not self.on_arrival:
+            return None
+        gap = time.time_ns() - self.last_ns
+        return 0.0 if gap >= MIN_INTERVAL_NS else (MIN_INTERVAL_NS - gap) / 1e9
+
+    def tick_due(self) -> bool:
+        """On the fixed-rate timer: cycle (always in rate mode; on arrival, if idle)."""
+        return not self.on_arrival or time.time_ns() - self.last_ns >= self.period_ns
+
+    def cycle(self) -> list[tuple[str, bytes]]:
+        turn_cmd, speed_cmd, drive_cmd = self._types
+        now = time.time_ns()
+        self.last_ns = now
+        for i, core in enumerate(self.cores):
+            for data in self.pending[i].values():
+                core.offer(self.vote_codecs[i].decode(data), now)
+            self.pending[i].clear()
+        now = time.time_ns()
+        self.cycles += 1
+        out: list[tuple[str, bytes]] = []
+        decided = []
+        for core in self.cores:
+            result = core.cycle(now, None)
+            decided.append(result.command)
+            if result.command is not None:
+                if core.kind == "turn":
+                    tmsg = turn_cmd(
+                        source=core.name, seq=core.seq, stamp_ns=now, curvature=result.command
+                    )
+                    out.append(("cmd_turn", self.tc.encode(tmsg)))
+                else:
+                    smsg = speed_cmd(
+                        source=core.name, seq=core.seq, stamp_ns=now, speed=result.command
+                    )
+                    out.append(("cmd_speed", self.sc.encode(smsg)))
+            out.append((f"report_{core.kind}", self.rc.encode(result.report)))
+        k, v = decided
+        if k is not None:
+            drive = drive_cmd(
+                source="drive",
+                seq=self.cycles,
+                stamp_ns=now,
+                curvature=k,
+                speed=v if v is not None else 0.0,
+            )
+            out.append(("drive", self.dc.encode(drive)))
+        return out
+
+
+class BridgeLogic:
+    """The vehicle bridge's control cycle (watchdog, limits) with the sim driver's output."""
+
+    def __init__(self) -> None:
+        from damn.bridge import Limits
+        from damn.messages import Codec, DriveCommand
+
+        p = bridge_params()
+        self.limits = Limits(
+            max_speed=p["max_speed"],
+            max_curvature=p["max_curvature"],
+            max_accel=p["max_accel"],
+            max_curvature_rate=p["max_curvature_rate"],
+        )
+        self.deadline_ns = int(p["deadline_s"] * 1e9)
+        self.period = 1.0 / p["rate_hz"]
+        self.codec: Codec[DriveCommand] = Codec(DriveCommand)
+        self._drive = DriveCommand
+        self.cmd: Any = None
+        self.arrival = 0
+        self.k = 0.0
+        self.v = 0.0
+        self.seq = 0
+
+    def on_drive(self, data: bytes) -> None:
+        cmd = self.codec.decode(data)
+        if math.isfinite(cmd.curvature) and math.isfinite(cmd.speed):
+            self.cmd, self.arrival = cmd, time.time_ns()
+
+    def cycle(self) -> bytes:
+        now = time.time_ns()
+        cmd = self.cmd
+        if cmd is not None and now - self.arrival <= self.deadline_ns:
+            target = self.limits.clip(cmd.curvature, cmd.speed)
+            k, v = self.limits.step((self.k, self.v), target, self.period)
+        else:
+            k, v = self.k, 0.0  # the watchdog: no fresh command, stop
+        self.k, self.v = k, v
+        self.seq += 1
+        out = self._drive(source="bridge", seq=self.seq, stamp_ns=now, curvature=k, speed=v)
+        return self.codec.encode(out)
+
+
+class RecorderLogic:
+    """One text line per actuator command (``a``), drive command (``d``), probe vote (``p``)."""
+
+    def __init__(self) -> None:
+        from damn.messages import Codec, DriveCommand, TurnVotes
+
+        self.dc: Codec[DriveCommand] = Codec(DriveCommand)
+        self.vc: Codec[TurnVotes] = Codec(TurnVotes)
+
+    def command(self, tag: str, data: bytes) -> str:
+        now = time.time_ns()
+        c = self.dc.decode(data)
+        return f"{tag} {c.stamp_ns} {now} {c.curvature!r} {c.speed!r}\n"
+
+    def probe(self, data: bytes) -> str:
+        v = self.vc.decode(data)
+        return f"p {v.header.stamp_ns} {probe_level(v.votes)}\n"
+
+
+class Feed:
+    """The recorder's lines, parsed: actuator and drive commands, probe changes."""
+
+    def __init__(self) -> None:
+        self.act: list[tuple[int, int, float, float]] = []
+        self.drive: list[tuple[int, int, float, float]] = []
+        self.probe: list[Change] = []
+
+    def line(self, raw: bytes) -> None:
+        parts = raw.split()
+        if not parts:
+            return
+        if parts[0] in (b"a", b"d") and len(parts) == 5:
+            item = (int(parts[1]), int(parts[2]), float(parts[3]), float(parts[4]))
+            (self.act if parts[0] == b"a" else self.drive).append(item)
+        elif parts[0] == b"p" and len(parts) == 3:
+            self.probe.append((int(parts[1]), int(parts[2])))
+
+
+def measure_window(
+    feed: Feed,
+    n: int,
+    mode: str,
+    window_s: float,
+    procs: Callable[[], dict[str, list[int]]],
+    alive: Callable[[], bool],
+    what: str,
+    settle_timeout_s: float = 60.0,
+) -> dict[str, Any]:
+    """Wait for fused commands of two levels, then measure one window as damn's chain does.
+
+    ``procs`` gives the pids of each process group (arbiter, bridge, behaviors,
+    recorder) for CPU; ``alive`` tells whether the chain is still running.
+    """
+    decoder = Decoder(expected_curvatures(n))
+
+    def decode(items: Iterable[tuple[int, int, float, float]]) -> list[Cmd]:
+        return sorted((s, r, decoder.level(k)) for s, r, k, _v in items)
+
+    mark, mark_drive = len(feed.act), len(feed.drive)
+    end = time.monotonic() + settle_timeout_s
+    while True:
+        recent = decode(feed.act[mark:][-40:])
+        levels = {c[2] for c in recent if c[2] >= 0}
+        if len(recent) >= 20 and len(levels) >= 2 and len(feed.drive) > mark_drive + 5:
+            break
+        if time.monotonic() > end or not alive():
+            raise RuntimeError(f"{what}: no fused commands (N={n}, {mode})")
+        time.sleep(0.02)
+    time.sleep(0.3)
+    groups = procs()
+    cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in groups.items()}
+    i_act, i_drive, i_probe = len(feed.act), len(feed.drive), len(feed.probe)
+    w0 = time.time_ns()
+    time.sleep(window_s)
+    w1 = time.time_ns()
+    cpu1 = {k: sum(cpu_seconds(p) for p in v) for k, v in groups.items()}
+    time.sleep(0.4)
+    act = decode(feed.act[max(0, i_act - 50) :])
+    drive = decode(feed.drive[max(0, i_drive - 50) :])
+    probe: list[Change] = sorted(feed.probe[max(0, i_probe - 5) :])
+    result = window_result(probe, drive, act, w0, w1, n=n, mode=mode, cpu=(cpu0, cpu1, groups))
+    result.pop("samples_actuator_ms", None)
+    return result
