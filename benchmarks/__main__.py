@@ -17,9 +17,16 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import SCALES, Scale, machine
+from benchmarks.chain import MODE_TITLES
 
 SECTIONS = ("fusion_cost", "bus_hop", "arbiter_capacity", "chain", "startup", "peers")
 OPT_IN = ("peers",)  # run only when named with --only (``make bench-peers``)
+HOP_TARGET = 1.5  # typed round trip p50 / raw zenoh-python's
+CHAIN_TARGET = 0.5  # chain p50 / each peer's
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "missed"
 
 
 def _section(name: str) -> tuple[Callable[[Scale, Path], dict[str, Any]], Callable[..., list[str]]]:
@@ -63,7 +70,7 @@ def summary(results: dict[str, Any]) -> list[str]:
                 (
                     f"round trip p50 typed/raw, {pinning}",
                     f"small {r['small']:.2f}x, votes {r['votes']:.2f}x",
-                    "(no target)",
+                    f"<= {HOP_TARGET}x: " + _met(max(r["small"], r["votes"]) <= HOP_TARGET),
                 )
             )
         r = bh["throughput"]["ratio_typed_raw"]
@@ -77,7 +84,7 @@ def summary(results: dict[str, Any]) -> list[str]:
     ch = results.get("chain", {})
     for r in ch.get("runs", []):
         if r["n_behaviors"] == max(x["n_behaviors"] for x in ch["runs"]) and r["actuator"]["n"]:
-            mode = "50 Hz" if r["mode"] == "rate" else "on arrival"
+            mode = MODE_TITLES[r["mode"]]
             rows.append(
                 (
                     f"vote -> actuator write, {r['n_behaviors']} behaviors, arbiter {mode}",
@@ -95,18 +102,18 @@ def summary(results: dict[str, Any]) -> list[str]:
             )
         )
     pe = results.get("peers", {})
-    for row in pe.get("ratios_damn_over_ros2", []):
-        top = max(x["n_behaviors"] for x in pe["ratios_damn_over_ros2"])
-        if row["n_behaviors"] == top and None not in (
-            row["actuator_p50_ms"],
-            row["actuator_p99_ms"],
-        ):
-            mode = "50 Hz" if row["mode"] == "rate" else "on arrival"
+    for peer, title in (("ros2", "ROS 2"), ("dora", "dora-rs")):
+        ratios = pe.get(f"ratios_damn_over_{peer}", [])
+        for row in ratios:
+            top = max(x["n_behaviors"] for x in ratios)
+            if row["n_behaviors"] != top or row["actuator_p50_ms"] is None:
+                continue
             rows.append(
                 (
-                    f"vote -> actuator p50 damn/ROS 2, {top} behaviors, arbiter {mode}",
+                    f"vote -> actuator p50 damn/{title}, {top} behaviors, arbiter "
+                    + MODE_TITLES[row["mode"]],
                     f"{row['actuator_p50_ms']:.2f}x (p99 {row['actuator_p99_ms']:.2f}x)",
-                    "(no target)",
+                    f"<= {CHAIN_TARGET}x: " + _met(row["actuator_p50_ms"] <= CHAIN_TARGET),
                 )
             )
     lines = ["| figure | measured | target |", "|---|---|---|"]

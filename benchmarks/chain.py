@@ -72,7 +72,25 @@ ARBITER_RATE_HZ = 50.0
 BRIDGE_RATE_HZ = 100.0
 SPEED = 1.0
 INTERVAL_S = (0.05, 0.10)
-MODES = ("rate", "arrival")
+MODES = ("rate", "arrival", "forward")
+MODE_TITLES = {
+    "rate": "50 Hz",
+    "arrival": "on arrival",
+    "forward": "on arrival, bridge on arrival",
+}
+"""``rate``: arbiter at 50 Hz, bridge at 100 Hz; ``arrival``: the arbiter cycles on
+arrival (50 Hz fallback), the bridge at 100 Hz; ``forward``: both on arrival (the
+bridge also sends each command as it arrives; its 100 Hz cycle keeps the watchdog)."""
+
+
+def arbiter_on_arrival(mode: str) -> bool:
+    return mode != "rate"
+
+
+def bridge_on_arrival(mode: str) -> bool:
+    return mode == "forward"
+
+
 PROBE = "probe"
 SPEED_BEHAVIOR = "speed_limit"
 
@@ -155,16 +173,17 @@ def arbiter_params(n: int, mode: str) -> dict[str, Any]:
     return {
         "kind": "drive",
         "rate_hz": ARBITER_RATE_HZ,
-        "on_arrival": mode == "arrival",
+        "on_arrival": arbiter_on_arrival(mode),
         "min_interval_s": 0.002,
         "turn": turn_config(n),
         "speed": {"max_speed": 2.0},
     }
 
 
-def bridge_params() -> dict[str, Any]:
+def bridge_params(mode: str = "rate") -> dict[str, Any]:
     return {
         "driver": "sim",
+        "on_arrival": bridge_on_arrival(mode),
         "rate_hz": BRIDGE_RATE_HZ,
         "deadline_s": 0.5,
         "max_curvature": 1.0,
@@ -469,16 +488,28 @@ class Chain:
         }
         self.behaviors: dict[str, subprocess.Popen[bytes]] = {}
         self.fixed: list[subprocess.Popen[bytes]] = []
+        self.bridge_mode = False  # on arrival
+
+    def _start_bridge(self, mode: str) -> subprocess.Popen[bytes]:
+        self.bridge_mode = bridge_on_arrival(mode)
+        return self.kids.spawn(
+            f"chain-bridge-{mode}",
+            _damn_run("bridges.vehicle:VehicleBridge", "bridge", bridge_params(mode)),
+            env=self.env,
+        )
+
+    def _ensure_bridge(self, mode: str) -> None:
+        """Restart the bridge if ``mode`` wants the other bridge setting."""
+        if self.bridge_mode == bridge_on_arrival(mode):
+            return
+        stop_all(self.kids, self.fixed[:1])
+        mark = len(self.rec.act)
+        self.fixed[0] = self._start_bridge(mode)
+        _wait(lambda: len(self.rec.act) > mark, 30, "bridge commands", self.fixed)
 
     def start_fixed(self) -> None:
         """The bridge, the speed behavior and the probe."""
-        self.fixed.append(
-            self.kids.spawn(
-                "chain-bridge",
-                _damn_run("bridges.vehicle:VehicleBridge", "bridge", bridge_params()),
-                env=self.env,
-            )
-        )
+        self.fixed.append(self._start_bridge("rate"))
         self.fixed.append(
             self.kids.spawn(
                 "chain-speed",
@@ -530,6 +561,7 @@ class Chain:
     def measure(self, n: int, mode: str, window_s: float) -> dict[str, Any]:
         """One arbiter in ``mode`` over the current N behaviors; one window."""
         decoder = Decoder(expected_curvatures(n))
+        self._ensure_bridge(mode)
         arb = self.kids.spawn(
             f"chain-arbiter-{n}-{mode}",
             _damn_run("damn.arbiter:ArbiterNode", "drive", arbiter_params(n, mode)),
@@ -620,14 +652,14 @@ def plot(result: dict[str, Any], out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(MODES), figsize=(11, 4), sharey=True)
+    fig, axes = plt.subplots(1, len(MODES), figsize=(5 * len(MODES), 4), sharey=True)
     for ax, mode in zip(axes, MODES, strict=True):
         for r in result["runs"]:
             if r["mode"] != mode or not r["samples_actuator_ms"]:
                 continue
             s = np.sort(np.asarray(r["samples_actuator_ms"]))
             ax.plot(s, np.linspace(0, 1, s.size), label=f"N={r['n_behaviors']}")
-        ax.set_title("arbiter fixed-rate 50 Hz" if mode == "rate" else "arbiter on arrival")
+        ax.set_title(f"arbiter {MODE_TITLES[mode]}")
         ax.set_xlabel("vote stamp -> actuator write (ms)")
         ax.grid(True, alpha=0.3)
         ax.legend()
@@ -662,7 +694,7 @@ def markdown(result: dict[str, Any]) -> list[str]:
         a, e, rc, br = r["arbiter"], r["actuator"], r["received"], r["bridge_stage"]
         cpu = r["cpu_cores"]
         lines.append(
-            f"| {r['n_behaviors']} | {'50 Hz' if r['mode'] == 'rate' else 'on arrival'} | "
+            f"| {r['n_behaviors']} | {MODE_TITLES[r['mode']]} | "
             f"{r['changes']} | {_ms(a, 'p50_ms')} / {_ms(a, 'p99_ms')} | {_ms(br, 'p50_ms')} | "
             f"{_ms(e, 'p50_ms')} | "
             f"{_ms(e, 'p90_ms')} | {_ms(e, 'p99_ms')} | {_ms(e, 'max_ms')} | "

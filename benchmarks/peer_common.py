@@ -33,7 +33,9 @@ from benchmarks.chain import (
     Change,
     Cmd,
     Decoder,
+    arbiter_on_arrival,
     background_names,
+    bridge_on_arrival,
     bridge_params,
     expected_curvatures,
     probe_level,
@@ -149,7 +151,7 @@ class ArbiterLogic:
         self.vote_codecs: list[Any] = [Codec(TurnVotes), Codec(SpeedVotes)]
         self.pending: list[dict[str, bytes]] = [{}, {}]
         self.sources = [turn_sources(n), [SPEED_BEHAVIOR]]
-        self.on_arrival = mode == "arrival"
+        self.on_arrival = arbiter_on_arrival(mode)
         self.period_ns = int(1e9 / ARBITER_RATE_HZ)
         self.last_ns = 0
         self.cycles = 0
@@ -212,13 +214,18 @@ class ArbiterLogic:
 
 
 class BridgeLogic:
-    """The vehicle bridge's control cycle (watchdog, limits) with the sim driver's output."""
+    """The vehicle bridge's control cycle (watchdog, limits) with the sim driver's output.
 
-    def __init__(self) -> None:
+    With ``mode`` ``forward`` (the bridge on arrival) :meth:`on_drive` also returns the
+    command to write at once, rate-limited over the time since the previous write.
+    """
+
+    def __init__(self, mode: str = "rate") -> None:
         from damn.bridge import Limits
         from damn.messages import Codec, DriveCommand
 
-        p = bridge_params()
+        p = bridge_params(mode)
+        self.on_arrival = bridge_on_arrival(mode)
         self.limits = Limits(
             max_speed=p["max_speed"],
             max_curvature=p["max_curvature"],
@@ -234,21 +241,35 @@ class BridgeLogic:
         self.k = 0.0
         self.v = 0.0
         self.seq = 0
+        self.sent_ns: int | None = None
 
-    def on_drive(self, data: bytes) -> None:
+    def on_drive(self, data: bytes) -> bytes | None:
+        """Keep a command; on arrival, the write to make now (None: none)."""
         cmd = self.codec.decode(data)
         if math.isfinite(cmd.curvature) and math.isfinite(cmd.speed):
             self.cmd, self.arrival = cmd, time.time_ns()
+            if self.on_arrival:
+                return self._write(self._limited(cmd, self.arrival), self.arrival)
+        return None
+
+    def _limited(self, cmd: Any, now: int) -> tuple[float, float]:
+        dt = self.period
+        if self.on_arrival and self.sent_ns is not None:
+            dt = min(self.period, max(0.0, (now - self.sent_ns) / 1e9))
+        return self.limits.step((self.k, self.v), self.limits.clip(cmd.curvature, cmd.speed), dt)
 
     def cycle(self) -> bytes:
         now = time.time_ns()
         cmd = self.cmd
         if cmd is not None and now - self.arrival <= self.deadline_ns:
-            target = self.limits.clip(cmd.curvature, cmd.speed)
-            k, v = self.limits.step((self.k, self.v), target, self.period)
+            k, v = self._limited(cmd, now)
         else:
             k, v = self.k, 0.0  # the watchdog: no fresh command, stop
-        self.k, self.v = k, v
+        return self._write((k, v), now)
+
+    def _write(self, kv: tuple[float, float], now: int) -> bytes:
+        k, v = kv
+        self.k, self.v, self.sent_ns = k, v, now
         self.seq += 1
         out = self._drive(source="bridge", seq=self.seq, stamp_ns=now, curvature=k, speed=v)
         return self.codec.encode(out)

@@ -146,12 +146,14 @@ def dora_arbiter(n: int, mode: str) -> None:
             cycle()
 
 
-def dora_bridge() -> None:
+def dora_bridge(mode: str) -> None:
     node = _start("bridge")
-    logic = BridgeLogic()
+    logic = BridgeLogic(mode)
     for input_name, ev in _inputs(node):
         if input_name == "drive":
-            logic.on_drive(_value(ev))
+            now = logic.on_drive(_value(ev))
+            if now is not None:
+                node.send_output("cmd", now)
         else:  # the control cycle's timer
             node.send_output("cmd", logic.cycle())
 
@@ -184,7 +186,7 @@ def child_main(argv: list[str] | None = None) -> None:
     elif a.role == "arbiter":
         dora_arbiter(a.n, a.mode)
     elif a.role == "bridge":
-        dora_bridge()
+        dora_bridge(a.mode)
     else:
         dora_recorder()
 
@@ -240,7 +242,7 @@ def dataflow(n: int, mode: str, python: str) -> dict[str, Any]:
     arbiter_args = ["arbiter", "--n", str(n), "--mode", mode]
     nodes += [
         node("drive", arbiter_args, arbiter_inputs, list(ArbiterLogic.OUTPUTS)),
-        node("bridge", ["bridge"], bridge_inputs, ["cmd"]),
+        node("bridge", ["bridge", "--mode", mode], bridge_inputs, ["cmd"]),
         node("recorder", ["recorder"], recorder_inputs, []),
     ]
     return {"nodes": nodes}

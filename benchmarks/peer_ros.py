@@ -178,17 +178,21 @@ def ros_arbiter(n: int, mode: str) -> None:
     _spin(node)
 
 
-def ros_bridge() -> None:
+def ros_bridge(mode: str) -> None:
     """The vehicle bridge's control cycle, as an rclpy node."""
     from std_msgs.msg import UInt8MultiArray
 
     node = _node("bridge")
-    logic = BridgeLogic()
+    logic = BridgeLogic(mode)
     qos = _qos()
     pub = node.create_publisher(UInt8MultiArray, topic("hw", "vehicle", "cmd"), qos)
-    node.create_subscription(
-        UInt8MultiArray, topic("cmd", "drive"), lambda m: logic.on_drive(bytes(m.data)), qos
-    )
+
+    def on_drive(m: Any) -> None:
+        now = logic.on_drive(bytes(m.data))
+        if now is not None:
+            pub.publish(_msg(now))
+
+    node.create_subscription(UInt8MultiArray, topic("cmd", "drive"), on_drive, qos)
     node.create_timer(logic.period, lambda: pub.publish(_msg(logic.cycle())))
     _spin(node)
 
@@ -233,7 +237,7 @@ def child_main(argv: list[str] | None = None) -> None:
     elif a.role == "arbiter":
         ros_arbiter(a.n, a.mode)
     elif a.role == "bridge":
-        ros_bridge()
+        ros_bridge(a.mode)
     else:
         ros_recorder()
 
@@ -270,6 +274,7 @@ class RosChain:
         self.feed = Feed()
         self.behaviors: dict[str, subprocess.Popen[bytes]] = {}
         self.fixed: list[subprocess.Popen[bytes]] = []
+        self.bridge_mode = "rate"
         self._reader: threading.Thread | None = None
 
     def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
@@ -317,9 +322,21 @@ class RosChain:
                 new.append(self.behaviors[name])
         self._ready(new, timeout=120)
 
+    def _ensure_bridge(self, mode: str) -> None:
+        """Restart the bridge if ``mode`` wants the other bridge setting (as damn's chain)."""
+        from benchmarks.chain import bridge_on_arrival, stop_all
+
+        if bridge_on_arrival(self.bridge_mode) == bridge_on_arrival(mode):
+            return
+        stop_all(self.kids, self.fixed[1:2])
+        self.fixed[1] = self._spawn(f"bridge-{mode}", "bridge", "--mode", mode)
+        self.bridge_mode = mode
+        self._ready(self.fixed[1:2])
+
     def measure(self, n: int, mode: str, window_s: float) -> dict[str, Any]:
         from benchmarks.chain import stop_all
 
+        self._ensure_bridge(mode)
         arb = self._spawn(f"arbiter-{n}-{mode}", "arbiter", "--n", str(n), "--mode", mode)
         try:
             self._ready([arb])

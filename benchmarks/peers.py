@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import Children, Scale, children, free_port
-from benchmarks.chain import MODES, Chain, ChainScale
+from benchmarks.chain import MODE_TITLES, MODES, Chain, ChainScale
 from benchmarks.peer_dora import DORA_VENV, DoraChain
 from benchmarks.peer_ros import ROS_VENV, RosChain
 
@@ -211,7 +211,7 @@ def _f(v: Any, fmt: str = "{:.1f}") -> str:
 
 
 def _mode(x: dict[str, Any]) -> str:
-    return "50 Hz" if x["mode"] == "rate" else "on arrival"
+    return MODE_TITLES[x["mode"]]
 
 
 def markdown(result: dict[str, Any]) -> list[str]:

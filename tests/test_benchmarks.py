@@ -80,7 +80,7 @@ def test_suite_runs_tiny(tmp_path: Path) -> None:
 
     ch = results["chain"]
     assert {(r["n_behaviors"], r["mode"]) for r in ch["runs"]} == {
-        (n, mode) for n in (1, 2) for mode in ("rate", "arrival")
+        (n, mode) for n in (1, 2) for mode in ("rate", "arrival", "forward")
     }
     for r in ch["runs"]:
         what = f"chain N={r['n_behaviors']} {r['mode']}"

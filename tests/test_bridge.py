@@ -288,6 +288,44 @@ async def test_limits_and_rate_limits_apply_per_cycle() -> None:
         assert min(s[2] for s in r.driver.sends) >= 0.0
 
 
+async def test_on_arrival_sends_each_command_at_once_and_keeps_the_safety_rules() -> None:
+    async with rig(on_arrival=True, deadline_s=0.5) as r:
+        n = len(r.driver.sends)
+        await r.drive(0.1, 1.0)  # no tick: the command goes out as it arrives
+        assert len(r.driver.sends) == n + 1 and r.driver.last == (0.1, 1.0)
+        assert r.bridge.state.mode == "driving" and r.bridge.counters.forwards == 1
+        await r.tick()  # the cycle still runs and repeats it
+        assert len(r.driver.sends) == n + 2 and r.driver.last == (0.1, 1.0)
+        # the watchdog still stops a stale stream on the cycle
+        await r.tick(10)
+        assert r.bridge.state.mode == "watchdog_stop" and r.driver.last == (0.1, 0.0)
+        # an e-stop latches; commands while latched are not forwarded
+        await r.estop(True)
+        sends = len(r.driver.sends)
+        await r.drive(0.1, 1.0)
+        assert len(r.driver.sends) == sends and r.bridge.counters.forwards == 1
+        await r.estop(False)
+        await r.drive(-0.1, 0.5)
+        assert r.driver.last == (-0.1, 0.5) and r.bridge.counters.forwards == 2
+        assert r.bridge.info()["on_arrival"] == "1"
+
+
+async def test_on_arrival_rate_limits_follow_elapsed_time() -> None:
+    async with rig(on_arrival=True, max_accel=1.0, max_curvature_rate=None, deadline_s=10) as r:
+        for _ in range(20):  # four commands per period, each forwarded
+            for _ in range(4):
+                r.clock.advance(PERIOD / 4)
+                await r.drive(0.0, 2.0)
+            await r.settle()
+        vs = [s[2] for s in r.driver.sends]
+        steps = [b - a for a, b in itertools.pairwise(vs)]
+        # each forward moves by max_accel x the time since the previous send, so
+        # per second the limit holds as in fixed-rate mode
+        assert max(steps) <= 1.0 * PERIOD / 4 + 1e-12
+        assert vs[-1] == pytest.approx(1.0 * 20 * PERIOD, rel=0.05)
+        assert r.bridge.counters.forwards == 80
+
+
 async def test_reverse_only_when_allowed() -> None:
     async with rig(max_reverse_speed=0.5) as r:
         await r.drive(0.0, -2.0)

@@ -17,6 +17,7 @@ import pytest
 from benchmarks import children
 from benchmarks.chain import (
     LEVELS,
+    MODES,
     PROBE,
     SPEED_BEHAVIOR,
     ChainScale,
@@ -83,6 +84,18 @@ def test_bridge_logic_passes_fresh_commands_and_stops_on_stale_ones() -> None:
     bridge.arrival -= 2 * bridge.deadline_ns  # the command stream went quiet
     stopped = codec.decode(bridge.cycle())
     assert stopped.speed == 0.0 and stopped.seq == out.seq + 1
+    assert bridge.on_drive(codec.encode(cmd)) is None  # fixed rate: written on the cycle only
+
+
+def test_bridge_logic_forward_writes_on_arrival() -> None:
+    bridge = BridgeLogic("forward")
+    codec: Codec[DriveCommand] = Codec(DriveCommand)
+    cmd = DriveCommand(source="drive", seq=1, stamp_ns=time.time_ns(), curvature=-0.05, speed=1.0)
+    now = bridge.on_drive(codec.encode(cmd))
+    assert now is not None
+    out = codec.decode(now)
+    assert (out.curvature, out.speed, out.seq) == (pytest.approx(-0.05), pytest.approx(1.0), 1)
+    assert codec.decode(bridge.cycle()).seq == 2  # the cycle goes on (the watchdog's)
 
 
 def test_recorder_lines_parse_back() -> None:
@@ -128,7 +141,7 @@ def test_peer_chain_runs_tiny(peer: str, tmp_path: Path) -> None:
             netns.close()
         leftover = [p.pid for p in kids.procs if p.poll() is None]
     assert not leftover
-    assert [(r["n_behaviors"], r["mode"]) for r in runs] == [(2, "rate"), (2, "arrival")]
+    assert [(r["n_behaviors"], r["mode"]) for r in runs] == [(2, m) for m in MODES]
     for r in runs:
         what = f"{peer} N=2 {r['mode']}"
         assert r["changes"] > 0 and r["actuator"]["n"] > 0, what

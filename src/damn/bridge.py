@@ -25,6 +25,12 @@ here, once, independent of the driver:
   at most ``max_curvature_rate / rate_hz``. ``None`` disables a rate limit.
   Safety stops (watchdog, e-stop) are *not* ramped: they command speed 0 at
   once and leave braking to the controller; driving resumes from speed 0.
+- **On arrival** (``on_arrival=True``, off by default). Each accepted command is
+  also passed to the driver as soon as it arrives, not only at the next cycle,
+  which takes up to one period of latency off the vote-to-actuator chain. The
+  cycle still runs (watchdog, state), and the rate limits then apply to the time
+  actually elapsed since the previous send, so per second they hold as in
+  fixed-rate mode. The driver sees one send per command plus one per cycle.
 - **Malformed input never moves the vehicle.** The bus already drops
   payloads that fail to decode or check; :meth:`VehicleBridge.submit` also
   refuses non-finite values, and a refused command does not feed the watchdog.
@@ -194,6 +200,8 @@ class BridgeCounters:
     """Times an e-stop latched."""
     estop_released: int = 0
     sends: int = 0
+    forwards: int = 0
+    """Sends made on arrival, between cycles (``on_arrival``)."""
     stop_sends: int = 0
     states: int = 0
     """Vehicle states published."""
@@ -220,8 +228,9 @@ class VehicleBridge(Node):
     ``max_curvature`` 1.0, ``max_accel`` 1.0, ``max_decel`` None = 2*max_accel,
     ``max_curvature_rate`` 1.0), ``command`` (the drive command topic's
     arbiter name, ``"drive"``), ``start_estopped`` (False: when True the
-    bridge starts latched and needs an explicit release before it moves);
-    any other keyword goes to the driver.
+    bridge starts latched and needs an explicit release before it moves),
+    ``on_arrival`` (False: when True every accepted command is also sent at
+    once, between cycles); any other keyword goes to the driver.
     """
 
     role: ClassVar[str] = "bridge"
@@ -245,6 +254,7 @@ class VehicleBridge(Node):
         max_decel: float | None = None,
         max_curvature_rate: float | None = 1.0,
         start_estopped: bool = False,
+        on_arrival: bool = False,
         **driver_params: Any,
     ) -> None:
         super().__init__(name, ns=ns)
@@ -258,6 +268,7 @@ class VehicleBridge(Node):
         self.deadline_ns = int(deadline_s * NS)
         self.vehicle = vehicle
         self.command_topic = command
+        self.on_arrival = bool(on_arrival)
         self.limits = Limits(
             max_speed=max_speed,
             max_reverse_speed=max_reverse_speed,
@@ -279,6 +290,7 @@ class VehicleBridge(Node):
         self._latest = _Latest()
         self._k = 0.0  # last curvature sent
         self._v = 0.0  # last speed sent
+        self._sent_ns: int | None = None  # when they were sent (node clock)
         self._opened = False
         self._last_error_log = 0.0
 
@@ -302,7 +314,11 @@ class VehicleBridge(Node):
         return spec, drv
 
     def info(self) -> dict[str, str]:
-        out = {"driver": self.driver_name, "latched": "1" if self.latched else "0"}
+        out = {
+            "driver": self.driver_name,
+            "latched": "1" if self.latched else "0",
+            "on_arrival": "1" if self.on_arrival else "0",
+        }
         out.update(self.state.as_info())
         out.update(self.counters.as_info())
         driver_info = getattr(self.driver, "info", None)
@@ -364,7 +380,8 @@ class VehicleBridge(Node):
     async def _read_drive(self) -> None:
         while True:
             _, cmd = await self._drive.recv()
-            self.submit(cmd)
+            if self.submit(cmd) and self.on_arrival:
+                self.forward()
 
     async def _read_estop(self) -> None:
         while True:
@@ -427,19 +444,38 @@ class VehicleBridge(Node):
         """One control cycle: decide, limit, send, publish the measured state."""
         now = self.clock.now_ns()
         mode, reason, cmd = self.decide(now)
-        if cmd is not None:
-            target = self.limits.clip(cmd.curvature, cmd.speed)
-            k, v = self.limits.step((self._k, self._v), target, self.period_s)
-        else:
-            k, v = self._k, 0.0
+        k, v = self._limited(cmd, now) if cmd is not None else (self._k, 0.0)
         self._set_mode(mode, reason, now)
         self._send(k, v, now)
         self._publish_state()
+
+    def forward(self) -> bool:
+        """Send the newest command now, between cycles (``on_arrival``); False when
+        there is nothing to drive (latched, idle or stale: the cycle handles those)."""
+        now = self.clock.now_ns()
+        mode, reason, cmd = self.decide(now)
+        if cmd is None:
+            return False
+        self._set_mode(mode, reason, now)
+        k, v = self._limited(cmd, now)
+        self.counters.forwards += 1
+        self._send(k, v, now)
+        return True
+
+    def _limited(self, cmd: DriveCommand, now_ns: int) -> tuple[float, float]:
+        """``cmd`` clipped, then rate-limited over the time since the previous send
+        (one period in fixed-rate mode, as the cycle is the only sender there)."""
+        dt = self.period_s
+        if self.on_arrival and self._sent_ns is not None:
+            dt = min(self.period_s, max(0.0, (now_ns - self._sent_ns) / NS))
+        target = self.limits.clip(cmd.curvature, cmd.speed)
+        return self.limits.step((self._k, self._v), target, dt)
 
     def _send(self, curvature: float, speed: float, now_ns: int) -> None:
         if not _finite(curvature, speed):  # cannot happen; never pass garbage on
             curvature, speed = 0.0, 0.0
         self._k, self._v = curvature, speed
+        self._sent_ns = now_ns
         self.counters.sends += 1
         if speed == 0.0:
             self.counters.stop_sends += 1
