@@ -14,7 +14,7 @@ import os
 import random
 import socket
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from benchmarks import cpu_seconds
@@ -173,7 +173,9 @@ class ArbiterLogic:
         """On the fixed-rate timer: cycle (always in rate mode; on arrival, if idle)."""
         return not self.on_arrival or time.time_ns() - self.last_ns >= self.period_ns
 
-    def cycle(self) -> list[tuple[str, bytes]]:
+    def cycle(self) -> Iterator[tuple[str, bytes]]:
+        """Ingest and decide; yields the commands, then the reports (encoded as the
+        caller publishes them, so the commands go out first, as in ``ArbiterNode``)."""
         turn_cmd, speed_cmd, drive_cmd = self._types
         now = time.time_ns()
         self.last_ns = now
@@ -183,24 +185,22 @@ class ArbiterLogic:
             self.pending[i].clear()
         now = time.time_ns()
         self.cycles += 1
-        out: list[tuple[str, bytes]] = []
-        decided = []
-        for core in self.cores:
-            result = core.cycle(now, None)
-            decided.append(result.command)
-            if result.command is not None:
-                if core.kind == "turn":
-                    tmsg = turn_cmd(
-                        source=core.name, seq=core.seq, stamp_ns=now, curvature=result.command
-                    )
-                    out.append(("cmd_turn", self.tc.encode(tmsg)))
-                else:
-                    smsg = speed_cmd(
-                        source=core.name, seq=core.seq, stamp_ns=now, speed=result.command
-                    )
-                    out.append(("cmd_speed", self.sc.encode(smsg)))
-            out.append((f"report_{core.kind}", self.rc.encode(result.report)))
-        k, v = decided
+        results = [core.cycle(now, None) for core in self.cores]
+        k, v = (r.command for r in results)
+        if k is not None:
+            yield (
+                "cmd_turn",
+                self.tc.encode(
+                    turn_cmd(source="turn", seq=self.cores[0].seq, stamp_ns=now, curvature=k)
+                ),
+            )
+        if v is not None:
+            yield (
+                "cmd_speed",
+                self.sc.encode(
+                    speed_cmd(source="speed", seq=self.cores[1].seq, stamp_ns=now, speed=v)
+                ),
+            )
         if k is not None:
             drive = drive_cmd(
                 source="drive",
@@ -209,8 +209,9 @@ class ArbiterLogic:
                 curvature=k,
                 speed=v if v is not None else 0.0,
             )
-            out.append(("drive", self.dc.encode(drive)))
-        return out
+            yield "drive", self.dc.encode(drive)
+        for core, result in zip(self.cores, results, strict=True):
+            yield f"report_{core.kind}", self.rc.encode(result.report)
 
 
 class BridgeLogic:

@@ -56,7 +56,7 @@ def test_arbiter_logic_fuses_to_the_expected_levels(n: int) -> None:
         for i, s in enumerate(background, start=1):
             logic.offer(0, s.name, s.turn(s.bump(background_desired(i))))
         logic.offer(1, SPEED_BEHAVIOR, speed.speed())
-        out = logic.cycle()
+        out = list(logic.cycle())
         assert {name for name, _ in out} == set(ArbiterLogic.OUTPUTS)
         cmd = _drive(out)
         assert cmd.curvature == pytest.approx(expected[level], abs=1e-9)
@@ -67,7 +67,7 @@ def test_arbiter_logic_on_arrival_defers_early_votes() -> None:
     logic = ArbiterLogic(1, "arrival")
     sender = VoteSender(PROBE)
     assert logic.offer(0, PROBE, sender.turn(sender.bump(0.0))) == 0.0  # idle: cycle now
-    logic.cycle()
+    list(logic.cycle())
     delay = logic.offer(0, PROBE, sender.turn(sender.bump(0.0)))
     assert delay is not None and 0.0 < delay <= 0.002  # within 2 ms of the last cycle
     assert not logic.tick_due()  # the fallback timer waits for a full period

@@ -541,31 +541,24 @@ class ArbiterNode(Node):
                 core.offer(msg, now)
 
     def cycle(self) -> None:
-        """One arbitration cycle: ingest, decide, publish commands and reports."""
+        """One arbitration cycle: ingest, decide, publish commands, then reports
+        (the commands go out first: a report carries every vote and costs more)."""
         self.ingest()
         now = self.clock.now_ns()
         self.cycles += 1
-        decided: list[float | None] = []
-        for core, cmd_pub, rep_pub in zip(
-            self.cores, self._cmd_pubs, self._report_pubs, strict=True
-        ):
-            result = core.cycle(now, self.pose)
-            decided.append(result.command)
-            if result.command is not None:
-                if core.kind == "turn":
-                    cmd_pub.publish(
-                        TurnCommand(
-                            source=core.name, seq=core.seq, stamp_ns=now, curvature=result.command
-                        )
-                    )
-                else:
-                    cmd_pub.publish(
-                        SpeedCommand(
-                            source=core.name, seq=core.seq, stamp_ns=now, speed=result.command
-                        )
-                    )
-            if self.publish_reports:
-                rep_pub.publish(result.report)
+        results = [core.cycle(now, self.pose) for core in self.cores]
+        decided: list[float | None] = [r.command for r in results]
+        for core, cmd_pub, command in zip(self.cores, self._cmd_pubs, decided, strict=True):
+            if command is None:
+                continue
+            if core.kind == "turn":
+                cmd_pub.publish(
+                    TurnCommand(source=core.name, seq=core.seq, stamp_ns=now, curvature=command)
+                )
+            else:
+                cmd_pub.publish(
+                    SpeedCommand(source=core.name, seq=core.seq, stamp_ns=now, speed=command)
+                )
         if decided[0] is None:
             self.cycles_without_command += 1
         if self._drive is not None:
@@ -580,3 +573,6 @@ class ArbiterNode(Node):
                         speed=speed if speed is not None else 0.0,
                     )
                 )
+        if self.publish_reports:
+            for rep_pub, result in zip(self._report_pubs, results, strict=True):
+                rep_pub.publish(result.report)
