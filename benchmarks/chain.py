@@ -498,7 +498,7 @@ class Chain:
             env=self.env,
         )
 
-    def _ensure_bridge(self, mode: str) -> None:
+    def use_bridge(self, mode: str) -> None:
         """Restart the bridge if ``mode`` wants the other bridge setting."""
         if self.bridge_mode == bridge_on_arrival(mode):
             return
@@ -561,7 +561,7 @@ class Chain:
     def measure(self, n: int, mode: str, window_s: float) -> dict[str, Any]:
         """One arbiter in ``mode`` over the current N behaviors; one window."""
         decoder = Decoder(expected_curvatures(n))
-        self._ensure_bridge(mode)
+        self.use_bridge(mode)
         arb = self.kids.spawn(
             f"chain-arbiter-{n}-{mode}",
             _damn_run("damn.arbiter:ArbiterNode", "drive", arbiter_params(n, mode)),
