@@ -324,7 +324,9 @@ def measure_window(
     what: str,
     settle_timeout_s: float = 60.0,
 ) -> dict[str, Any]:
-    """Wait for fused commands of two levels, then measure one window as damn's chain does.
+    """Wait until the recorder sees fused commands of two levels, drive commands and
+    probe votes (discovery may match its subscriptions one by one), then measure one
+    window as damn's chain does.
 
     ``procs`` gives the pids of each process group (arbiter, bridge, behaviors,
     recorder) for CPU; ``alive`` tells whether the chain is still running.
@@ -334,12 +336,17 @@ def measure_window(
     def decode(items: Iterable[tuple[int, int, float, float]]) -> list[Cmd]:
         return sorted((s, r, decoder.level(k)) for s, r, k, _v in items)
 
-    mark, mark_drive = len(feed.act), len(feed.drive)
+    mark, mark_drive, mark_probe = len(feed.act), len(feed.drive), len(feed.probe)
     end = time.monotonic() + settle_timeout_s
     while True:
         recent = decode(feed.act[mark:][-40:])
         levels = {c[2] for c in recent if c[2] >= 0}
-        if len(recent) >= 20 and len(levels) >= 2 and len(feed.drive) > mark_drive + 5:
+        if (
+            len(recent) >= 20
+            and len(levels) >= 2
+            and len(feed.drive) > mark_drive + 5
+            and len(feed.probe) > mark_probe + 2  # the recorder hears the probe too
+        ):
             break
         if time.monotonic() > end or not alive():
             raise RuntimeError(f"{what}: no fused commands (N={n}, {mode})")

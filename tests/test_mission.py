@@ -47,8 +47,9 @@ def demo(tmp: Path, *args: str) -> dict[str, object]:
 
 def test_default_demo_reaches_the_goal_without_collision(tmp_path: Path) -> None:
     s = demo(tmp_path)
-    assert s["reached_goal"] is True, s
-    assert s["collisions"] == 0, s
+    why = json.dumps(s)  # in full: the logs and pictures are in tmp_path
+    assert s["reached_goal"] is True, why
+    assert s["collisions"] == 0, why
     assert isinstance(s["min_clearance_m"], float) and s["min_clearance_m"] > 0
     for key in ("trajectory_png", "votes_png"):
         png = Path(str(s[key]))

@@ -83,13 +83,15 @@ async def test_publish_never_delivers_inline(transports: Make) -> None:
     a = transports()
     sub = a.subscribe("damn/t/inline")
     await settle(a, "damn/t/inline")
+    waiting = asyncio.ensure_future(sub.inbox.recv())
+    await asyncio.sleep(0)  # parked in recv()
     a.publisher("damn/t/inline").put(b"1")
     # A consumer waiting in recv() is woken by the loop later, never inside put().
     # (Zenoh's own thread may already have queued the sample: that is not a wake-up.)
-    assert not sub.inbox._event.is_set()
+    assert not waiting.done()
     if isinstance(a, MemoryTransport):  # the emulation delivers strictly after put
         assert sub.inbox.recv_nowait() is None
-    assert await asyncio.wait_for(sub.inbox.recv(), 10) == ("damn/t/inline", b"1")
+    assert await asyncio.wait_for(waiting, 10) == ("damn/t/inline", b"1")
 
 
 async def test_latest_keeps_newest_per_key(transports: Make) -> None:

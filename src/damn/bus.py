@@ -111,19 +111,31 @@ class Subscription(Generic[M]):
 
     async def recv(self) -> tuple[str, M]:
         """Wait for the next good message; bad ones are counted and skipped."""
+        inbox = self._raw.inbox
         while True:
-            key, data = await self._raw.inbox.recv()
+            key, data = await inbox.recv()
             msg = self._decode(key, data)
             if msg is not None:
                 return key, msg
 
     def drain(self) -> list[tuple[str, M]]:
         """Every pending good message, oldest first (never waits)."""
+        raw = self._raw.inbox.drain()
+        if not raw:
+            return []
+        # The per-sample work of _decode, inlined: this is the high-rate path.
+        stats = self._stats
+        decode = self._codec.decode
         out: list[tuple[str, M]] = []
-        for key, data in self._raw.inbox.drain():
-            msg = self._decode(key, data)
-            if msg is not None:
-                out.append((key, msg))
+        nbytes = 0
+        for key, data in raw:
+            nbytes += len(data)
+            try:
+                out.append((key, decode(data)))
+            except WireError as e:
+                stats.bad(key, e)
+        stats.msgs_in += len(raw)
+        stats.bytes_in += nbytes
         return out
 
     def drain_newest(self, ident: Callable[[bytes], Hashable]) -> list[tuple[str, M]]:
@@ -166,11 +178,12 @@ class Subscription(Generic[M]):
         return self._raw.inbox.dropped
 
     def __aiter__(self) -> AsyncIterator[tuple[str, M]]:
-        return self._iter()
+        return self
 
-    async def _iter(self) -> AsyncIterator[tuple[str, M]]:
-        while True:
-            yield await self.recv()
+    async def __anext__(self) -> tuple[str, M]:
+        # ``async for`` calls this directly: no async generator between the
+        # consumer and :meth:`recv`, one coroutine frame less per message.
+        return await self.recv()
 
     def close(self) -> None:
         self._raw.close()

@@ -83,19 +83,11 @@ def _array(name: str, data: bytes, n: int | None = None) -> NDArray[np.float64]:
     return a
 
 
-_U32 = np.dtype("<u4")
-_ONE_F32_BITS = 0x3F800000  # the bit pattern of float32 1.0
-
-
 def _unit_votes(name: str, data: bytes, n: int) -> None:
-    """Check ``n`` float32 votes in [-1, +1]: one pass over the bit patterns on the
-    fast path (|v| <= 1 as bits rejects NaN and infinities too), the detailed
-    checks only when it fails, so the refusal reason stays precise."""
-    if (
-        len(data) == 4 * n
-        and n
-        and int((np.frombuffer(data, _U32) & 0x7FFFFFFF).max()) <= _ONE_F32_BITS
-    ):
+    """Check ``n`` float32 votes in [-1, +1]: one max(|v|) on the fast path (a NaN
+    propagates through the max and fails the comparison, as does an infinity),
+    the detailed checks only when it fails, so the refusal reason stays precise."""
+    if len(data) == 4 * n and n and float(np.abs(np.frombuffer(data, _F32)).max()) <= 1.0:
         return
     _in_unit_range(name, _array(name, data, n))
 

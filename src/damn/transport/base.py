@@ -53,7 +53,7 @@ class Inbox:
         self._lock = threading.Lock()
         self._fifo: deque[Sample] = deque()
         self._latest: OrderedDict[str, bytes] = OrderedDict()
-        self._event = asyncio.Event()
+        self._waiters: list[asyncio.Future[None]] = []  # consumers parked in _park
         self._closed = False
         self.received = 0
         self.dropped = 0
@@ -94,15 +94,39 @@ class Inbox:
             wake = was_empty
         if wake:
             try:
-                self._loop.call_soon_threadsafe(self._event.set)
+                self._loop.call_soon_threadsafe(self._wake)
             except RuntimeError:  # loop already closed during shutdown
                 pass
 
+    def _wake(self) -> None:
+        """Release every parked consumer (on the loop; they re-check the inbox)."""
+        waiters = self._waiters
+        if waiters:
+            self._waiters = []
+            for w in waiters:
+                if not w.done():
+                    w.set_result(None)
+
+    def _park(self) -> asyncio.Future[None]:
+        """A future that the next :meth:`_wake` completes (callers re-check first).
+
+        Waiters are futures rather than an ``asyncio.Event``: one Python frame and
+        one coroutine less per wake-up. A cancelled waiter stays in the list until
+        the next wake or park, which drops it.
+        """
+        w: asyncio.Future[None] = self._loop.create_future()
+        if self._waiters:  # another consumer, or left over by a cancelled one
+            self._waiters = [x for x in self._waiters if not x.done()]
+        self._waiters.append(w)
+        return w
+
     def _pop(self) -> Sample | None:
         if self._delivery == "fifo":
+            if not self._fifo:  # the common empty case, without raising
+                return None
             try:
                 return self._fifo.popleft()
-            except IndexError:
+            except IndexError:  # a full-inbox drop took the last one meanwhile
                 return None
         with self._lock:
             if self._latest:
@@ -139,26 +163,19 @@ class Inbox:
             item = self._pop()
             if item is not None:
                 return item
-            self._event.clear()
-            item = self._pop()  # re-check: a push may have raced the clear
-            if item is not None:
-                return item
-            await self._event.wait()
+            await self._park()
 
     async def wait_nonempty(self) -> None:
         """Wait until at least one sample is pending (does not consume it)."""
         while self._size() == 0:
             if self._closed:
                 raise TransportClosed("subscription closed")
-            self._event.clear()
-            if self._size():
-                return
-            await self._event.wait()
+            await self._park()
 
     def close(self) -> None:
         with self._lock:
             self._closed = True
-        self._loop.call_soon_threadsafe(self._event.set)
+        self._loop.call_soon_threadsafe(self._wake)
 
     @property
     def closed(self) -> bool:

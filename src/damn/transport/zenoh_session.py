@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import inspect
 import json
+from collections.abc import Callable
 from typing import Any
 
 import zenoh
@@ -44,9 +45,7 @@ class _Pub:
     def __init__(self, pub: Any, key: str) -> None:
         self._pub = pub
         self.key = key
-
-    def put(self, payload: bytes) -> None:
-        self._pub.put(payload)
+        self.put: Callable[[bytes], None] = pub.put  # Zenoh's own method: no wrapper frame
 
     def close(self) -> None:
         try:
@@ -130,17 +129,21 @@ class ZenohTransport:
         push = inbox.push
         put_kind = zenoh.SampleKind.PUT
 
+        # A DELETE never carries a payload, so the kind (a new Python object per
+        # sample) is only read for an empty one: a PUT with a payload pays nothing.
         if "*" in keyexpr or "$" in keyexpr:
 
             def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: push only
-                if sample.kind == put_kind:
-                    push(str(sample.key_expr), sample.payload.to_bytes())
+                data = sample.payload.to_bytes()
+                if data or sample.kind == put_kind:
+                    push(str(sample.key_expr), data)
 
         else:  # a concrete key: every sample carries it, no need to build the string
 
             def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: push only
-                if sample.kind == put_kind:
-                    push(keyexpr, sample.payload.to_bytes())
+                data = sample.payload.to_bytes()
+                if data or sample.kind == put_kind:
+                    push(keyexpr, data)
 
         sub = _Sub(keyexpr, inbox)
         sub._sub = self._session.declare_subscriber(keyexpr, on_sample)
