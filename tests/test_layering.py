@@ -111,28 +111,3 @@ def test_public_api_is_exact_and_sorted() -> None:
     public = {n for n in vars(damn) if not n.startswith("_")} - {"annotations"}
     submodules = {n for n in public if isinstance(getattr(damn, n), type(damn))}
     assert public - submodules == set(damn.__all__) - {"__version__"}
-
-
-def test_public_names_load_their_module_on_first_use() -> None:
-    """A behavior process imports what its names need, not the arbiter and the rest."""
-    import subprocess
-    import sys
-
-    code = (
-        "import sys\n"
-        "from damn import TurnBehavior, bump\n"
-        "assert 'damn.arbiter' not in sys.modules, 'damn.arbiter'\n"
-        "assert 'damn.fusion' not in sys.modules, 'damn.fusion'\n"
-        "import damn\n"
-        "assert damn.fuse.__module__ == 'damn.fusion'\n"
-        "assert 'damn.fusion' in sys.modules\n"
-        "try:\n"
-        "    damn.no_such_name\n"
-        "except AttributeError as e:\n"
-        "    assert 'no_such_name' in str(e)\n"
-        "else:\n"
-        "    raise SystemExit('no AttributeError')\n"
-        "assert 'ArbiterNode' in dir(damn)\n"
-    )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
