@@ -44,6 +44,7 @@ class Scale:
     name: str
     rtt_n: int  # measured round trips per message type
     rtt_warmup: int
+    rtt_repeats: int  # raw/typed pairs, interleaved; rtt_n is split among them
     tp_msgs: int  # messages per throughput phase
     fusion_target_s: float  # wall time of one timing repeat
     fusion_repeats: int
@@ -55,9 +56,9 @@ class Scale:
 
 
 SCALES: dict[str, Scale] = {
-    "full": Scale("full", 2000, 300, 500_000, 0.02, 7, 4.0, (1, 2), True, True, True),
-    "quick": Scale("quick", 300, 100, 50_000, 0.005, 5, 1.5, (1,), False, True, False),
-    "tiny": Scale("tiny", 30, 10, 2_000, 0.0005, 2, 0.6, (1,), False, False, False),
+    "full": Scale("full", 2000, 300, 5, 500_000, 0.02, 7, 4.0, (1, 2), True, True, True),
+    "quick": Scale("quick", 300, 100, 3, 50_000, 0.005, 5, 1.5, (1,), False, True, False),
+    "tiny": Scale("tiny", 30, 10, 1, 2_000, 0.0005, 2, 0.6, (1,), False, False, False),
 }
 
 

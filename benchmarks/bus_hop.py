@@ -23,7 +23,11 @@ the same sizes. Variants:
   the ping encodes and decodes. Building the message is outside the timing.
 
 Runs unpinned and with both processes pinned to CPU 0 (``os.sched_setaffinity``
-in the child before Zenoh starts, so every Zenoh thread inherits it).
+in the child before Zenoh starts, so every Zenoh thread inherits it). Each
+(pinning) runs ``rtt_repeats`` interleaved raw/typed pairs of fresh processes
+(5 at full scale, the round trips split among them): the headline ratio is the
+median of the pairs' p50 ratios, so a slow spell of the VM spoils one pair rather
+than the comparison; the tables pool the samples.
 
 Throughput (one way): a raw zenoh sender (identical in both variants, DROP
 congestion control) publishes pre-encoded messages as fast as it can; the
@@ -41,6 +45,7 @@ import asyncio
 import json
 import os
 import queue
+import statistics
 import struct
 import sys
 import threading
@@ -524,18 +529,22 @@ def _role(role: str, mode: str, cpu: int | None, **opts: Any) -> list[str]:
     return args
 
 
-def round_trip(kids: Children, mode: str, cpu: int | None, scale: Scale) -> dict[str, Any]:
-    """One echo/ping pair; returns per-kind samples (ns) and sizes."""
+def round_trip(
+    kids: Children, mode: str, cpu: int | None, scale: Scale, rep: int = 0
+) -> dict[str, Any]:
+    """One echo/ping pair (``rtt_n / rtt_repeats`` round trips per kind); returns
+    per-kind samples (ns) and sizes."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    tag = f"{mode}-{'pinned' if cpu is not None else 'unpinned'}"
+    tag = f"{mode}-{'pinned' if cpu is not None else 'unpinned'}-{rep}"
+    n = max(1, scale.rtt_n // scale.rtt_repeats)
     echo = kids.spawn(f"echo-{tag}", _role("echo", mode, cpu, listen=ep), stdin_pipe=True)
     try:
         kids.wait_ready(echo)
         ping = kids.spawn(
             f"ping-{tag}",
-            _role("ping", mode, cpu, connect=ep, n=scale.rtt_n, warmup=scale.rtt_warmup),
+            _role("ping", mode, cpu, connect=ep, n=n, warmup=scale.rtt_warmup),
         )
-        result: dict[str, Any] = kids.result(ping, timeout=60 + scale.rtt_n * 0.02)
+        result: dict[str, Any] = kids.result(ping, timeout=60 + n * 0.02)
         return result
     finally:
         kids.stop(echo)
@@ -564,17 +573,31 @@ def run(scale: Scale, out: Path) -> dict[str, Any]:
     with children(out / "logs") as kids:
         for pinning, cpu in (("unpinned", None), ("pinned", 0)):
             rtt[pinning] = {}
-            for mode in modes:
-                res = round_trip(kids, mode, cpu, scale)
-                rtt[pinning][mode] = {}
+            sizes: dict[str, int] = {}
+            pair_ratios: dict[str, list[float]] = {kind: [] for kind in KINDS}
+            # Interleaved repeats (raw, typed, raw, typed, ...): a slow spell of the
+            # machine then spoils one pair, not the whole comparison; the ratio is
+            # the median of the pairs' p50 ratios.
+            for rep in range(scale.rtt_repeats):
+                p50: dict[tuple[str, str], float] = {}
+                for mode in modes:
+                    res = round_trip(kids, mode, cpu, scale, rep)
+                    for kind in KINDS:
+                        s = res[kind]["samples_ns"]
+                        samples.setdefault((pinning, mode, kind), []).extend(s)
+                        sizes[kind] = res[kind]["bytes"]
+                        p50[(mode, kind)] = latency_stats(s)["p50_us"]
                 for kind in KINDS:
-                    s = res[kind]["samples_ns"]
-                    samples[(pinning, mode, kind)] = s
-                    rtt[pinning][mode][kind] = {**latency_stats(s), "bytes": res[kind]["bytes"]}
+                    pair_ratios[kind].append(p50[("typed", kind)] / p50[("raw", kind)])
+            for mode in modes:
+                rtt[pinning][mode] = {
+                    kind: {**latency_stats(samples[(pinning, mode, kind)]), "bytes": sizes[kind]}
+                    for kind in KINDS
+                }
             rtt[pinning]["ratio_typed_raw_p50"] = {
-                kind: rtt[pinning]["typed"][kind]["p50_us"] / rtt[pinning]["raw"][kind]["p50_us"]
-                for kind in KINDS
+                kind: statistics.median(pair_ratios[kind]) for kind in KINDS
             }
+            rtt[pinning]["ratio_typed_raw_p50_pairs"] = pair_ratios
             rtt[pinning]["ratio_typed_raw_p99"] = {
                 kind: rtt[pinning]["typed"][kind]["p99_us"] / rtt[pinning]["raw"][kind]["p99_us"]
                 for kind in KINDS
@@ -634,6 +657,13 @@ def plot(
     return files
 
 
+def _ratio_cell(rtt: dict[str, Any], kind: str) -> str:
+    """The median p50 ratio, and each pair's in brackets."""
+    pairs = rtt.get("ratio_typed_raw_p50_pairs", {}).get(kind, [])
+    median = f"{rtt['ratio_typed_raw_p50'][kind]:.2f}"
+    return f"{median} [{' '.join(f'{x:.2f}' for x in pairs)}]" if len(pairs) > 1 else median
+
+
 def markdown(result: dict[str, Any]) -> list[str]:
     lines = ["## Bus hop (two processes, loopback)", ""]
     lines += [
@@ -651,11 +681,19 @@ def markdown(result: dict[str, Any]) -> list[str]:
                     f"| {pinning} | {mode} | {kind} | {s['bytes']} | {s['p50_us']:.0f} | "
                     f"{s['p90_us']:.0f} | {s['p99_us']:.0f} | {s['max_us']:.0f} | {s['n']} |"
                 )
-    lines += ["", "| pinning | ratio typed/raw | small | votes |", "|---|---|---:|---:|"]
+    lines += [
+        "",
+        "Ratios typed/raw: p50 is the median over interleaved raw/typed pairs (each pair's "
+        "p50 ratio in brackets); p99 is over the pooled samples.",
+        "",
+        "| pinning | ratio typed/raw | small | votes |",
+        "|---|---|---:|---:|",
+    ]
     for pinning in ("unpinned", "pinned"):
-        for stat in ("p50", "p99"):
-            r = rtt[pinning][f"ratio_typed_raw_{stat}"]
-            lines.append(f"| {pinning} | {stat} | {r['small']:.2f} | {r['votes']:.2f} |")
+        cells = [_ratio_cell(rtt[pinning], kind) for kind in KINDS]
+        lines.append(f"| {pinning} | p50 | {cells[0]} | {cells[1]} |")
+        r99 = rtt[pinning]["ratio_typed_raw_p99"]
+        lines.append(f"| {pinning} | p99 | {r99['small']:.2f} | {r99['votes']:.2f} |")
     tp = result["throughput"]
     lines += [
         "",
