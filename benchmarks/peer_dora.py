@@ -262,7 +262,8 @@ class DoraChain:
 
     def measure(self, n: int, mode: str, window_s: float) -> dict[str, Any]:
         tag = f"dora-{n}-{mode}"
-        files = {k: self.kids.log_dir / f"{tag}.{k}" for k in ("yml", "feed", "pids")}
+        # Absolute: dora runs each node in the descriptor's directory.
+        files = {k: (self.kids.log_dir / f"{tag}.{k}").resolve() for k in ("yml", "feed", "pids")}
         for p in files.values():
             p.unlink(missing_ok=True)
         files["yml"].write_text(json.dumps(dataflow(n, mode, self.python), indent=1))

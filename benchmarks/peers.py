@@ -197,6 +197,9 @@ def run(scale: Scale, out: Path) -> dict[str, Any]:
             netns = NetNS()
             try:
                 theirs = SIDES[peer](kids, netns, cs)
+            except Exception as e:  # one peer failing must not lose the others' figures
+                result[peer] = {"error": f"{type(e).__name__}: {e}"}
+                continue
             finally:
                 netns.close()
             result[peer] = theirs
@@ -227,9 +230,10 @@ def markdown(result: dict[str, Any]) -> list[str]:
         "",
     ]
     lines += [
-        f"{PEERS[p][0]}: skipped ({result[p]['skipped']})."
+        f"{PEERS[p][0]}: "
+        + (f"skipped ({x['skipped']})." if "skipped" in x else f"FAILED: {x.get('error')}")
         for p in PEERS
-        if isinstance(result.get(p), dict)
+        if isinstance(x := result.get(p), dict)
     ]
     lines += [
         "",

@@ -10,6 +10,7 @@ decode to probe levels and that nothing is left running.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -133,7 +134,10 @@ def test_dora_dataflow_is_wired(n: int) -> None:
 def test_peer_chain_runs_tiny(peer: str, tmp_path: Path) -> None:
     why = peer_skip_reason(peer)
     assert why is None, f"{why} (`make test` creates {PEERS[peer][1].name})"
-    with children(tmp_path / "logs") as kids:
+    # A relative log directory, as `--out out/bench-peers` gives: the peers' own
+    # working directories must not matter.
+    logs = Path(os.path.relpath(tmp_path / "logs"))
+    with children(logs) as kids:
         netns = NetNS()
         try:
             runs = SIDES[peer](kids, netns, ChainScale((2,), 1.0))
