@@ -124,7 +124,7 @@ def summary(results: dict[str, Any]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     size = ap.add_mutually_exclusive_group()
-    size.add_argument("--quick", action="store_true", help="smaller runs (< 40 s)")
+    size.add_argument("--quick", action="store_true", help="smaller runs (about a minute)")
     size.add_argument("--tiny", action="store_true", help="smoke-test size (tests use it)")
     ap.add_argument("--out", type=Path, default=Path("out/bench"), help="output directory")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")

@@ -206,7 +206,40 @@ def run(scale: Scale, out: Path) -> dict[str, Any]:
             result[f"ratios_damn_over_{peer}"] = ratios(ours, theirs)
             result["versions"].update(_versions(venv, packages))
     result["seconds"] = time.monotonic() - t0
+    result["plots"] = plot(result, out)
     return result
+
+
+def plot(result: dict[str, Any], out: Path) -> list[str]:
+    """Vote -> actuator p50 (bars) and p99 (ticks) per stack, for every (N, mode)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    stacks = [("damn", result["damn"])]
+    stacks += [(PEERS[p][0], result[p]) for p in PEERS if isinstance(result.get(p), list)]
+    labels = [f"N={r['n_behaviors']}\n{MODE_TITLES[r['mode']]}" for r in result["damn"]]
+    x = np.arange(len(labels))
+    width = 0.8 / len(stacks)
+    fig, ax = plt.subplots(figsize=(max(8, 1.3 * len(labels)), 4.5))
+    for i, (name, runs) in enumerate(stacks):
+        p50 = [r["actuator"].get("p50_ms", np.nan) for r in runs]
+        p99 = [r["actuator"].get("p99_ms", np.nan) for r in runs]
+        pos = x - 0.4 + width * (i + 0.5)
+        ax.bar(pos, p50, width, label=f"{name} p50")
+        ax.scatter(pos, p99, marker="_", s=200, color="black", zorder=3)
+    ax.set_xticks(x, labels, fontsize=7)
+    ax.set_ylabel("vote stamp -> actuator write (ms)")
+    ax.set_yscale("log")
+    ax.set_title("the same chain on each stack (black ticks: p99)")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "peers_latency.png", dpi=100)
+    plt.close(fig)
+    return ["peers_latency.png"]
 
 
 def _f(v: Any, fmt: str = "{:.1f}") -> str:
