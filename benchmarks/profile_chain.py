@@ -4,9 +4,9 @@
 
 Starts damn's chain as :mod:`benchmarks.chain` does (N turn behaviors, one drive
 arbiter in MODE, the bridge), measures one window, and meanwhile samples the arbiter,
-the bridge and the probe behavior with ``py-spy record --gil`` (only the thread that
-holds the GIL is sampled, so the figures are Python CPU work, not threads waiting in
-Zenoh's native code). Writes py-spy's collapsed stacks (``<process>.txt``, which
+the bridge and the probe behavior with ``py-spy record --gil --nonblocking`` (only
+the thread that holds the GIL is sampled, so the figures are Python CPU work, not
+threads waiting in Zenoh's native code; the processes are not paused). Writes py-spy's collapsed stacks (``<process>.txt``, which
 speedscope and flamegraph tools open) and prints, per process, the cores of Python
 work, the functions with the largest inclusive and own shares, and the window's
 latency figures. py-spy comes with the dev extras (``make setup``); it needs ptrace
