@@ -366,3 +366,35 @@ def measure_window(
     result = window_result(probe, drive, act, w0, w1, n=n, mode=mode, cpu=(cpu0, cpu1, groups))
     result.pop("samples_actuator_ms", None)
     return result
+
+
+def run_role(
+    prog: str,
+    argv: list[str] | None,
+    behavior: Callable[[str, str, float, int], None],
+    arbiter: Callable[[int, str], None],
+    bridge: Callable[[str], None],
+    recorder: Callable[[], None],
+) -> None:
+    """The command line of a peer's child process: parse it and run the role."""
+    import argparse
+
+    from benchmarks.chain import MODES
+
+    ap = argparse.ArgumentParser(prog=prog)
+    ap.add_argument("role", choices=["behavior", "arbiter", "bridge", "recorder"])
+    ap.add_argument("--name", default="")
+    ap.add_argument("--kind", choices=["probe", "bump", "speed"], default="bump")
+    ap.add_argument("--desired", type=float, default=0.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--n", type=int, default=1)
+    ap.add_argument("--mode", choices=MODES, default="rate")
+    a = ap.parse_args(argv)
+    if a.role == "behavior":
+        behavior(a.name, a.kind, a.desired, a.seed)
+    elif a.role == "arbiter":
+        arbiter(a.n, a.mode)
+    elif a.role == "bridge":
+        bridge(a.mode)
+    else:
+        recorder()

@@ -26,7 +26,6 @@ benchmarks.peer_dora {behavior,arbiter,bridge,recorder} ...``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -41,7 +40,6 @@ from benchmarks import ROOT, Children
 from benchmarks.chain import (
     ARBITER_RATE_HZ,
     BRIDGE_RATE_HZ,
-    MODES,
     PROBE,
     SPEED_BEHAVIOR,
     background_desired,
@@ -56,6 +54,7 @@ from benchmarks.peer_common import (
     RecorderLogic,
     VoteSender,
     measure_window,
+    run_role,
 )
 from benchmarks.peer_ros import peer_env
 
@@ -172,23 +171,14 @@ def dora_recorder() -> None:
 
 
 def child_main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.peer_dora")
-    ap.add_argument("role", choices=["behavior", "arbiter", "bridge", "recorder"])
-    ap.add_argument("--name", default="")
-    ap.add_argument("--kind", choices=["probe", "bump", "speed"], default="bump")
-    ap.add_argument("--desired", type=float, default=0.0)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--n", type=int, default=1)
-    ap.add_argument("--mode", choices=MODES, default="rate")
-    a = ap.parse_args(argv)
-    if a.role == "behavior":
-        dora_behavior(a.name, a.kind, a.desired, a.seed)
-    elif a.role == "arbiter":
-        dora_arbiter(a.n, a.mode)
-    elif a.role == "bridge":
-        dora_bridge(a.mode)
-    else:
-        dora_recorder()
+    run_role(
+        "python -m benchmarks.peer_dora",
+        argv,
+        dora_behavior,
+        dora_arbiter,
+        dora_bridge,
+        dora_recorder,
+    )
 
 
 # --------------------------------------------------------------------------- the dataflow

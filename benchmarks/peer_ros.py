@@ -23,7 +23,6 @@ arbiter,bridge,recorder} ...``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import subprocess
@@ -33,7 +32,7 @@ import time
 from typing import Any
 
 from benchmarks import ROOT, Children
-from benchmarks.chain import ARBITER_RATE_HZ, MODES, PROBE, SPEED_BEHAVIOR, background_names
+from benchmarks.chain import ARBITER_RATE_HZ, PROBE, SPEED_BEHAVIOR, background_names
 from benchmarks.peer_common import (
     VOTE_RATE_HZ,
     ArbiterLogic,
@@ -43,6 +42,7 @@ from benchmarks.peer_common import (
     RecorderLogic,
     VoteSender,
     measure_window,
+    run_role,
 )
 
 ROS_VENV = ROOT / ".venv-peers-ros2"
@@ -223,23 +223,9 @@ def ros_recorder() -> None:
 
 
 def child_main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.peer_ros")
-    ap.add_argument("role", choices=["behavior", "arbiter", "bridge", "recorder"])
-    ap.add_argument("--name", default="")
-    ap.add_argument("--kind", choices=["probe", "bump", "speed"], default="bump")
-    ap.add_argument("--desired", type=float, default=0.0)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--n", type=int, default=1)
-    ap.add_argument("--mode", choices=MODES, default="rate")
-    a = ap.parse_args(argv)
-    if a.role == "behavior":
-        ros_behavior(a.name, a.kind, a.desired, a.seed)
-    elif a.role == "arbiter":
-        ros_arbiter(a.n, a.mode)
-    elif a.role == "bridge":
-        ros_bridge(a.mode)
-    else:
-        ros_recorder()
+    run_role(
+        "python -m benchmarks.peer_ros", argv, ros_behavior, ros_arbiter, ros_bridge, ros_recorder
+    )
 
 
 # --------------------------------------------------------------------------- orchestration
