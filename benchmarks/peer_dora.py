@@ -9,10 +9,11 @@ middleware differ from damn's chain):
   bytes (dora carries them as an Arrow ``UInt8Array``); one output per behavior, one
   arbiter input per behavior (as damn's keys);
 - dora defaults: input queues of 10 (drop oldest), ``dora/timer/millis/...`` inputs
-  for the fixed rates; the probe and the on-arrival arbiter wait with
-  ``node.next(timeout=...)`` for their own deadlines (random change instants; the
-  2 ms deferral). On-arrival mode cycles on the vote input, at most every 2 ms, with
-  a 50 Hz fallback timer.
+  for the fixed rates. The probe checks its random change instants on a 1 ms timer
+  and the on-arrival arbiter its 2 ms deferral on another: ``node.next(timeout=...)``
+  would be the natural way, but a timed-out ``next()`` can block for good in
+  dora-rs (dora-rs/dora#1057; we saw whole dataflows stall with it). On-arrival mode
+  cycles on the vote input, at most every 2 ms, with a 50 Hz fallback timer.
 
 ``dora run`` (the daemon in isolation, no coordinator) runs inside a private network
 namespace with only loopback. A dataflow's set of nodes is fixed, so one run is one
@@ -42,6 +43,7 @@ from benchmarks.chain import (
     BRIDGE_RATE_HZ,
     PROBE,
     SPEED_BEHAVIOR,
+    arbiter_on_arrival,
     background_desired,
     background_names,
 )
@@ -81,10 +83,10 @@ def _start(group: str) -> Any:
     return node
 
 
-def _inputs(node: Any, timeout: float | None = None) -> Any:
-    """Yield (input id, event) until STOP or the end of the stream; ``None`` on timeout."""
+def _inputs(node: Any) -> Any:
+    """Yield (input id, event) until STOP or the end of the stream."""
     while True:
-        ev = node.next() if timeout is None else node.next(timeout=timeout)
+        ev = node.next()
         if ev is None or ev["type"] == "STOP":
             return
         if ev["type"] == "INPUT":
@@ -95,16 +97,14 @@ def dora_behavior(name: str, kind: str, desired: float, seed: int) -> None:
     """A turn behavior (``probe`` or ``bump``) or the fixed speed behavior."""
     node = _start("behaviors")
     sender = VoteSender(name)
-    if kind == "probe":  # its own deadlines: the random change instants
+    if kind == "probe":  # the random change instants, checked on a 1 ms timer
         probe = ProbeSchedule(sender, seed)
         due = time.monotonic() + probe.interval()
-        while True:
-            ev = node.next(timeout=max(1e-4, due - time.monotonic()))
-            if ev is None or ev["type"] == "STOP":
-                return
+        for _id, _ev in _inputs(node):
             if time.monotonic() >= due:
                 node.send_output("votes", probe.next_vote())
-                due += probe.interval()
+                due = time.monotonic() + probe.interval()
+        return
     shape = sender.bump(desired) if kind == "bump" else None
     for _id, _ev in _inputs(node):  # the tick timer
         node.send_output("votes", sender.speed() if shape is None else sender.turn(shape))
@@ -122,24 +122,20 @@ def dora_arbiter(n: int, mode: str) -> None:
         for out, data in logic.cycle():
             node.send_output(out, data)
 
-    while True:
-        if deferred is None:
-            ev = node.next()
-        else:
-            ev = node.next(timeout=max(1e-4, deferred - time.monotonic()))
-        if ev is None or ev["type"] == "STOP":
-            return
-        if ev["type"] == "INPUT":
-            if ev["id"] == "tick":
-                if logic.tick_due():
-                    cycle()
-            else:
-                core, source = sources[ev["id"]]
-                delay = logic.offer(core, source, _value(ev))
-                if delay == 0.0:
-                    cycle()
-                elif delay is not None and deferred is None:
-                    deferred = time.monotonic() + delay
+    # No node.next(timeout=...): in dora-rs a timed-out next() can block for good
+    # (dora-rs/dora#1057). A deferred cycle waits for the 1 ms "defer" timer instead.
+    for input_name, ev in _inputs(node):
+        if input_name == "tick":
+            if logic.tick_due():
+                cycle()
+        elif input_name != "defer":
+            core, source = sources[input_name]
+            delay = logic.offer(core, source, _value(ev))
+            if delay == 0.0:
+                deferred = None
+                cycle()
+            elif delay is not None and deferred is None:
+                deferred = time.monotonic() + delay
         if deferred is not None and time.monotonic() >= deferred:
             deferred = None
             cycle()
@@ -211,7 +207,7 @@ def dataflow(n: int, mode: str, python: str) -> dict[str, Any]:
     probe_args = ["behavior", "--name", PROBE, "--kind", "probe", "--seed", "1"]
     speed_args = ["behavior", "--name", SPEED_BEHAVIOR, "--kind", "speed"]
     nodes = [
-        node(PROBE, probe_args, {"tick": "dora/timer/secs/1"}, ["votes"]),  # keeps it alive
+        node(PROBE, probe_args, {"tick": "dora/timer/millis/1"}, ["votes"]),  # change instants
         node(SPEED_BEHAVIOR, speed_args, tick, ["votes"]),
     ]
     for i, name in enumerate(background_names(n), start=1):
@@ -222,6 +218,8 @@ def dataflow(n: int, mode: str, python: str) -> dict[str, Any]:
     arbiter_inputs = {input_id("turn", s): f"{s}/votes" for s in [PROBE, *background_names(n)]}
     arbiter_inputs[input_id("speed", SPEED_BEHAVIOR)] = f"{SPEED_BEHAVIOR}/votes"
     arbiter_inputs["tick"] = millis(ARBITER_RATE_HZ)
+    if arbiter_on_arrival(mode):
+        arbiter_inputs["defer"] = "dora/timer/millis/1"  # the 2 ms deferral's clock
     recorder_inputs = {
         "act": "bridge/cmd",
         "drive": "drive/drive",
