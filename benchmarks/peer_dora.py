@@ -276,7 +276,7 @@ class DoraChain:
                 procs=lambda: _groups(files["pids"]),
                 alive=lambda: proc.poll() is None,
                 what=f"dora chain (see {self.kids.log_dir}/{tag}.log)",
-                settle_timeout_s=180.0,
+                settle_timeout_s=90.0,
             )
         finally:
             stop.set()

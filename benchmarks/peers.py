@@ -134,8 +134,17 @@ def _ros_side(kids: Children, netns: NetNS, cs: ChainScale) -> list[dict[str, An
 
 
 def _dora_side(kids: Children, netns: NetNS, cs: ChainScale) -> list[dict[str, Any]]:
+    """One ``dora run`` per (N, mode); a run that never delivers fused commands (a
+    stalled dataflow) is recorded as failed and the others go on."""
     dora = DoraChain(kids, netns)
-    return [dora.measure(n, mode, cs.window_s) for n in cs.ns for mode in MODES]
+    runs = []
+    for n in cs.ns:
+        for mode in MODES:
+            try:
+                runs.append(dora.measure(n, mode, cs.window_s))
+            except RuntimeError as e:
+                runs.append({"n_behaviors": n, "mode": mode, "error": str(e)})
+    return runs
 
 
 SIDES: dict[str, Callable[[Children, NetNS, ChainScale], list[dict[str, Any]]]] = {
@@ -152,6 +161,9 @@ def ratios(ours: list[dict[str, Any]], theirs: list[dict[str, Any]]) -> list[dic
     rows = []
     for d, r in zip(ours, theirs, strict=True):
         row: dict[str, Any] = {"n_behaviors": d["n_behaviors"], "mode": d["mode"]}
+        if "error" in r:
+            row["error"] = r["error"]
+            continue
         for stage in ("arbiter", "actuator"):
             for stat in ("p50_ms", "p99_ms", "max_ms"):
                 row[f"{stage}_{stat}"] = _ratio(d[stage].get(stat), r[stage].get(stat))
@@ -225,8 +237,8 @@ def plot(result: dict[str, Any], out: Path) -> list[str]:
     width = 0.8 / len(stacks)
     fig, ax = plt.subplots(figsize=(max(8, 1.3 * len(labels)), 4.5))
     for i, (name, runs) in enumerate(stacks):
-        p50 = [r["actuator"].get("p50_ms", np.nan) for r in runs]
-        p99 = [r["actuator"].get("p99_ms", np.nan) for r in runs]
+        p50 = [r.get("actuator", {}).get("p50_ms", np.nan) for r in runs]
+        p99 = [r.get("actuator", {}).get("p99_ms", np.nan) for r in runs]
         pos = x - 0.4 + width * (i + 0.5)
         ax.bar(pos, p50, width, label=f"{name} p50")
         ax.scatter(pos, p99, marker="_", s=200, color="black", zorder=3)
@@ -276,6 +288,12 @@ def markdown(result: dict[str, Any]) -> list[str]:
     ]
     for i, d in enumerate(result["damn"]):
         for stack, x in [("damn", d), *((PEERS[p][0], result[p][i]) for p in ran)]:
+            if "error" in x:
+                lines.append(
+                    f"| {x['n_behaviors']} | {_mode(x)} | {stack} | - | failed: {x['error']} "
+                    "| - | - | - | - | - | - |"
+                )
+                continue
             a, e, cpu = x["arbiter"], x["actuator"], x["cpu_cores"]
             lines.append(
                 f"| {x['n_behaviors']} | {_mode(x)} | "
