@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
-from benchmarks import cpu_seconds
+from benchmarks import ROOT, cpu_seconds
 from benchmarks.chain import (
     ARBITER_RATE_HZ,
     BG_RATE_HZ,
@@ -45,6 +45,17 @@ from benchmarks.chain import (
 
 MIN_INTERVAL_NS = 2_000_000  # on arrival: at most one cycle per 2 ms, as damn's arbiter
 VOTE_RATE_HZ = BG_RATE_HZ
+
+
+def peer_env(drop: tuple[str, ...], **extra: str) -> dict[str, str]:
+    """This environment without damn's and the peer's own variables, plus ``extra``."""
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not (k.startswith((*drop, "DAMN_")) or k == "VIRTUAL_ENV")
+    }
+    env.update(PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT), **extra)
+    return env
 
 
 def turn_sources(n: int) -> list[str]:

@@ -56,9 +56,9 @@ from benchmarks.peer_common import (
     RecorderLogic,
     VoteSender,
     measure_window,
+    peer_env,
     run_role,
 )
-from benchmarks.peer_ros import peer_env
 
 DORA_VENV = ROOT / ".venv-peers-dora"
 FEED_ENV = "DAMN_PEER_FEED"  # the recorder's output file

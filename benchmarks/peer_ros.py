@@ -42,6 +42,7 @@ from benchmarks.peer_common import (
     RecorderLogic,
     VoteSender,
     measure_window,
+    peer_env,
     run_role,
 )
 
@@ -229,17 +230,6 @@ def child_main(argv: list[str] | None = None) -> None:
 
 
 # --------------------------------------------------------------------------- orchestration
-
-
-def peer_env(drop: tuple[str, ...], **extra: str) -> dict[str, str]:
-    """This environment without damn's and the peer's own variables, plus ``extra``."""
-    env = {
-        k: v
-        for k, v in os.environ.items()
-        if not (k.startswith((*drop, "DAMN_")) or k == "VIRTUAL_ENV")
-    }
-    env.update(PYTHONUNBUFFERED="1", PYTHONPATH=str(ROOT), **extra)
-    return env
 
 
 class RosChain:
