@@ -22,11 +22,15 @@ from damn.bus import Bus, Statistics
 from damn.clock import Clock, ManualClock, Rate, SimClock, SystemClock
 from damn.fusion import (
     FusionResult,
+    FusionResult2D,
     NoValidVotes,
     fuse,
+    fuse2d,
     interpolate_peak,
+    interpolate_peak2d,
     min_of_max,
     smooth,
+    smooth2d,
     weighted_sum,
 )
 from damn.messages import SCHEMA_VERSION, Codec, WireError
@@ -34,11 +38,14 @@ from damn.node import Node, run_node, serve
 from damn.settings import ZenohSettings
 from damn.spaces import (
     CommandSpace,
+    GridSpace,
     arc_collision_distances,
     bump,
+    bump2d,
     clearance_votes,
     clip_votes,
     curvature_space,
+    grid_space,
     speed_space,
 )
 from damn.topics import Topics
@@ -53,6 +60,8 @@ __all__ = [
     "Codec",
     "CommandSpace",
     "FusionResult",
+    "FusionResult2D",
+    "GridSpace",
     "Inputs",
     "ManualClock",
     "NoValidVotes",
@@ -71,15 +80,20 @@ __all__ = [
     "__version__",
     "arc_collision_distances",
     "bump",
+    "bump2d",
     "clearance_votes",
     "clip_votes",
     "curvature_space",
     "fuse",
+    "fuse2d",
+    "grid_space",
     "interpolate_peak",
+    "interpolate_peak2d",
     "min_of_max",
     "run_node",
     "serve",
     "smooth",
+    "smooth2d",
     "speed_space",
     "weighted_sum",
 ]

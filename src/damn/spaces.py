@@ -2,11 +2,13 @@
 
 A DAMN behavior does not send a single command; it sends one vote in [-1, +1] for every
 option of a discrete command space (Rosenblatt, "DAMN Arbiters", Turn Arbiter). This module
-describes those spaces (:class:`CommandSpace`, :func:`curvature_space`, :func:`speed_space`)
-and provides the small numerical tools behaviors use to turn what they perceive into votes:
+describes those spaces (:class:`CommandSpace`, :func:`curvature_space`, :func:`speed_space`,
+and the 2-D :class:`GridSpace` / :func:`grid_space` for arbiters that choose two commands
+jointly, e.g. curvature x speed) and provides the small numerical tools behaviors use to turn
+what they perceive into votes:
 
-* :func:`bump` -- a smooth preference centered on a desired command (goal seeking, road
-  following, teleoperation);
+* :func:`bump` and :func:`bump2d` -- a smooth preference centered on a desired command (goal
+  seeking, road following, teleoperation);
 * :func:`clearance_votes` -- votes from per-option distance-to-collision (obstacle avoidance);
 * :func:`arc_collision_distances` and :func:`points_to_vehicle_frame` -- the geometry that
   produces those distances for curvature options;
@@ -28,11 +30,14 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "KNOWN_KINDS",
     "CommandSpace",
+    "GridSpace",
     "arc_collision_distances",
     "bump",
+    "bump2d",
     "clearance_votes",
     "clip_votes",
     "curvature_space",
+    "grid_space",
     "points_to_vehicle_frame",
     "speed_space",
 ]
@@ -165,6 +170,107 @@ def speed_space(n: int = 21, max_speed: float = 2.0, min_speed: float = 0.0) -> 
     return CommandSpace("speed", float(min_speed), float(max_speed), n)
 
 
+@dataclass(frozen=True, slots=True)
+class GridSpace:
+    """A 2-D command space: every pair of options of two 1-D axes ``x`` and ``y``.
+
+    Use it for an arbiter that chooses two commands jointly, e.g. curvature (1/m) x speed
+    (m/s), so that behaviors can express couplings such as "turn sharply only when slow".
+    Option ``(ix, iy)`` is the command ``(x.values[ix], y.values[iy])``; each axis keeps its
+    own units.
+
+    Votes over a grid are an array of shape :attr:`shape` ``== (nx, ny)``, indexed
+    ``votes[ix, iy]``. When flattened they are row-major (numpy's "C" order): flat index
+    ``ix * ny + iy`` (see :meth:`flat_index`), which is ``votes.reshape(-1)``.
+
+    Invariants (checked in ``__post_init__``): ``x`` and ``y`` are :class:`CommandSpace`
+    instances, so each axis has at least 2 options and strictly increasing values.
+    """
+
+    x: CommandSpace
+    y: CommandSpace
+
+    def __post_init__(self) -> None:
+        for name, axis in (("x", self.x), ("y", self.y)):
+            if not isinstance(axis, CommandSpace):
+                raise ValueError(
+                    f"GridSpace axis {name} must be a CommandSpace, got {type(axis).__name__} "
+                    f"{axis!r}"
+                )
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(nx, ny)``: the shape of one behavior's vote array over this grid."""
+        return (int(self.x.n), int(self.y.n))
+
+    @property
+    def n(self) -> int:
+        """Total number of options, ``nx * ny`` (the length of one flattened vote array)."""
+        return int(self.x.n) * int(self.y.n)
+
+    @property
+    def values(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The option values of each axis, ``(x.values, y.values)``: 1-D arrays (nx,), (ny,).
+
+        Fresh arrays on every access (see :attr:`CommandSpace.values`).
+        """
+        return (self.x.values, self.y.values)
+
+    @property
+    def mesh(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The command of every option as two (nx, ny) arrays ``(X, Y)``, ``X[ix, iy] ==
+        x.values[ix]`` and ``Y[ix, iy] == y.values[iy]`` (``np.meshgrid(..., indexing="ij")``).
+
+        Use it to evaluate a behavior's preference at every option: ``votes = f(*grid.mesh)``.
+        """
+        xs, ys = np.meshgrid(self.x.values, self.y.values, indexing="ij")
+        return (np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64))
+
+    def index_of(self, vx: float, vy: float) -> tuple[float, float]:
+        """Fractional option indices ``(ix, iy)`` of the command ``(vx, vy)``, each clipped to
+        its axis (see :meth:`CommandSpace.index_of`). Raises ValueError for NaN."""
+        return (self.x.index_of(vx), self.y.index_of(vy))
+
+    def value_at(self, fx: float, fy: float) -> tuple[float, float]:
+        """Command ``(vx, vy)`` at (possibly fractional) option indices, by linear interpolation
+        along each axis; the inverse of :meth:`index_of` (see :meth:`CommandSpace.value_at`).
+
+        This is how a sub-bin 2-D peak becomes the command pair sent to the vehicle; integral
+        indices give exactly ``(x.values[fx], y.values[fy])``. Raises ValueError for NaN.
+        """
+        return (self.x.value_at(fx), self.y.value_at(fy))
+
+    def nearest_index(self, vx: float, vy: float) -> tuple[int, int]:
+        """Indices ``(ix, iy)`` of the option closest to ``(vx, vy)`` along each axis (clipped
+        into the grid; halves round up). Use it to vote for the single nearest option."""
+        return (self.x.nearest_index(vx), self.y.nearest_index(vy))
+
+    def flat_index(self, ix: int, iy: int) -> int:
+        """Row-major flat index ``ix * ny + iy`` of option ``(ix, iy)`` in a flattened
+        (nx * ny,) vote array. Raises ValueError if the option is outside the grid."""
+        nx, ny = self.shape
+        if not (0 <= ix < nx and 0 <= iy < ny):
+            raise ValueError(f"option ({ix}, {iy}) is outside the {nx}x{ny} grid")
+        return int(ix) * ny + int(iy)
+
+    def contains_value(self, vx: float, vy: float) -> bool:
+        """True when each component lies in its axis' closed range (NaN is never contained).
+
+        Use it to check that a fused command pair is one the vehicle may execute.
+        """
+        return self.x.contains_value(vx) and self.y.contains_value(vy)
+
+
+def grid_space(x: CommandSpace | None = None, y: CommandSpace | None = None) -> GridSpace:
+    """2-D command space over the axes ``x`` and ``y``; by default curvature x speed.
+
+    Omitted axes default to :func:`curvature_space` (51 curvatures, +/-0.125 1/m) for ``x``
+    and :func:`speed_space` (0.0 .. 2.0 m/s in 21 steps) for ``y``. Raises ValueError if an
+    axis is not a :class:`CommandSpace`.
+    """
+    return GridSpace(curvature_space() if x is None else x, speed_space() if y is None else y)
+
+
 def bump(space: CommandSpace, desired: float, width: float) -> NDArray[np.float64]:
     """Gaussian-shaped votes favoring ``desired``: ``2*exp(-(v - desired)^2 / (2*width^2)) - 1``.
 
@@ -180,6 +286,44 @@ def bump(space: CommandSpace, desired: float, width: float) -> NDArray[np.float6
         raise ValueError(f"desired must be finite, got {desired!r}")
     d = space.values - float(desired)
     votes = 2.0 * np.exp(-(d * d) / (2.0 * float(width) ** 2)) - 1.0
+    # exp(...) is in [0, 1], so votes are in [-1, 1] already; clip guards rounding only.
+    return np.clip(votes, -1.0, 1.0).astype(np.float64, copy=False)
+
+
+def _finite_pair(name: str, pair: tuple[float, float]) -> tuple[float, float]:
+    """``pair`` as two finite floats; ValueError naming ``name`` otherwise."""
+    try:
+        a, b = (float(v) for v in pair)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair of numbers (x, y), got {pair!r}") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{name} must be finite, got {pair!r}")
+    return a, b
+
+
+def bump2d(
+    grid: GridSpace, desired: tuple[float, float], width: tuple[float, float]
+) -> NDArray[np.float64]:
+    """2-D Gaussian votes favoring the command pair ``desired = (vx, vy)``.
+
+    The vote at option ``(ix, iy)`` is ``2*exp(-(dx^2 / (2*wx^2) + dy^2 / (2*wy^2))) - 1``
+    with ``dx = x.values[ix] - vx``, ``dy = y.values[iy] - vy`` and ``width = (wx, wy)``, each
+    in its axis' units -- the product of two 1-D Gaussians, i.e. an axis-aligned elliptical
+    preference. It is +1 at ``desired`` and falls toward -1 away from it; on a row or column
+    through ``desired`` it equals :func:`bump` of that axis exactly. ``desired`` may lie
+    outside the grid. Returns (nx, ny) votes in [-1, +1]; raises ValueError for non-positive
+    or non-finite widths or a non-finite ``desired``.
+    """
+    wx, wy = _finite_pair("width", width)
+    if not (wx > 0.0 and wy > 0.0):
+        raise ValueError(f"width must be positive and finite, got {width!r}")
+    vx, vy = _finite_pair("desired", desired)
+    dx = grid.x.values - vx
+    dy = grid.y.values - vy
+    # Same expression as bump() per axis, so a zero offset on one axis reproduces bump().
+    ex = (dx * dx) / (2.0 * wx**2)  # (nx,), dimensionless
+    ey = (dy * dy) / (2.0 * wy**2)  # (ny,), dimensionless
+    votes = 2.0 * np.exp(-(ex[:, None] + ey[None, :])) - 1.0
     # exp(...) is in [0, 1], so votes are in [-1, 1] already; clip guards rounding only.
     return np.clip(votes, -1.0, 1.0).astype(np.float64, copy=False)
 
