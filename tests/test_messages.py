@@ -427,6 +427,13 @@ def test_random_bytes_after_a_valid_prefix_only_raise_wire_error(name: str, tail
     _decode_all(raw[: len(raw) // 2] + tail)
 
 
+def _containers(inner: st.SearchStrategy[Any]) -> st.SearchStrategy[Any]:
+    # A named function, not a lambda: hypothesis reads the source of ``extend`` to check
+    # that it uses its argument; its reading of a lambda's source is heuristic and once
+    # failed in a full run (HypothesisDeprecationWarning, an error under our filters).
+    return st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+
+
 msgpack_values = st.recursive(
     st.none()
     | st.booleans()
@@ -435,9 +442,7 @@ msgpack_values = st.recursive(
     | st.floats(width=32)
     | st.text(max_size=8)
     | st.binary(max_size=24),
-    lambda inner: (
-        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
-    ),
+    _containers,
     max_leaves=8,
 )
 

@@ -132,6 +132,11 @@ async def test_liveliness_appears_and_disappears(transports: Make) -> None:
     assert await alive_eventually(b, ["damn/t/alive/behavior/one"])
     token.close()
     ev = await asyncio.wait_for(watch.recv(), 10)
+    if ev.alive:
+        # A token declared while the watch starts can be reported twice, by the watch's
+        # history and by the live declaration (seen once in a full run under load).
+        assert ev.key == "damn/t/alive/behavior/one"
+        ev = await asyncio.wait_for(watch.recv(), 10)
     assert (ev.key, ev.alive) == ("damn/t/alive/behavior/one", False)
     assert await alive_eventually(b, [])
     watch.close()
