@@ -29,6 +29,7 @@ LAYERS: dict[str, int] = {
     "arbiter": 5,
     "modes": 5,
     "bridge": 5,
+    "gate": 5,
     "sim": 5,
     "sim.world": 5,
     "sim.render": 5,

@@ -33,6 +33,16 @@ from damn.fusion import (
     smooth2d,
     weighted_sum,
 )
+from damn.gate import (
+    BridgeCounters,
+    BridgeDriver,
+    CommandDriver,
+    GateCounters,
+    GatedBridge,
+    GatePolicy,
+    GateState,
+    SafetyGate,
+)
 from damn.messages import SCHEMA_VERSION, Codec, WireError
 from damn.node import Node, run_node, serve
 from damn.settings import ZenohSettings
@@ -55,18 +65,26 @@ __all__ = [
     "SCHEMA_VERSION",
     "ArbiterConfig",
     "ArbiterNode",
+    "BridgeCounters",
+    "BridgeDriver",
     "Bus",
     "Clock",
     "Codec",
+    "CommandDriver",
     "CommandSpace",
     "FusionResult",
     "FusionResult2D",
+    "GateCounters",
+    "GatePolicy",
+    "GateState",
+    "GatedBridge",
     "GridSpace",
     "Inputs",
     "ManualClock",
     "NoValidVotes",
     "Node",
     "Rate",
+    "SafetyGate",
     "SimClock",
     "SpeedBehavior",
     "SpeedCore",
