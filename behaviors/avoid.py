@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from damn import Inputs, TurnBehavior, clearance_votes
+from damn import Input, Inputs, TurnBehavior, clearance_votes
 from damn.messages import RangeScan, VehicleState, unpack_f32
 
 #: Curvatures below this magnitude (1/m) are treated as straight lines (turn radius > 1000 km).
@@ -118,6 +118,8 @@ class AvoidObstacles(TurnBehavior):
         bins, max_curvature, rate_hz (default 10 Hz), ttl_s, ... : see TurnBehavior.
     """
 
+    scan = Input(RangeScan, "sensor/scan")
+
     def __init__(
         self,
         name: str,
@@ -147,17 +149,13 @@ class AvoidObstacles(TurnBehavior):
         self.max_distance = None if max_distance is None else float(max_distance)
         self._curvatures = self.space.values
 
-    def inputs(self) -> dict[str, tuple[str, Any]]:
-        return {**super().inputs(), "scan": (self.topics.sensor("scan"), RangeScan)}
-
     def free_distances(self, inputs: Inputs) -> tuple[NDArray[np.float64], float] | None:
         """Free arc length (m) per curvature option and the look-ahead used (m); None
         without a scan."""
-        scan = inputs.get("scan")
-        if not isinstance(scan, RangeScan):
+        scan = inputs[self.scan]
+        if scan is None:
             return None
-        state = inputs.get("state")
-        points = scan_points(scan, state if isinstance(state, VehicleState) else None)
+        points = scan_points(scan, inputs.state)
         max_d = self.max_distance if self.max_distance is not None else float(scan.max_range)
         d = arc_free_distances(
             self._curvatures, points, vehicle_radius=self.vehicle_radius, max_distance=max_d

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from behaviors.seek_goal import goal_from, positive
-from damn import Inputs, SpeedBehavior
+from damn import Input, Inputs, SpeedBehavior
 from damn.messages import RangeScan, VehicleState, unpack_f32
 
 
@@ -66,6 +66,8 @@ class SlowNearObstacles(SpeedBehavior):
         bins, max_speed (m/s), rate_hz (default 10 Hz), ttl_s, ... : see SpeedBehavior.
     """
 
+    scan = Input(RangeScan, "sensor/scan")
+
     def __init__(
         self,
         name: str,
@@ -87,9 +89,6 @@ class SlowNearObstacles(SpeedBehavior):
         self.stop_distance = float(stop_distance)
         self.slow_distance = float(slow_distance)
 
-    def inputs(self) -> dict[str, tuple[str, Any]]:
-        return {**super().inputs(), "scan": (self.topics.sensor("scan"), RangeScan)}
-
     def nearest_ahead(self, scan: RangeScan) -> float:
         """Range (m) of the nearest return within the cone; ``inf`` when there is none."""
         r = unpack_f32(scan.ranges)
@@ -101,8 +100,8 @@ class SlowNearObstacles(SpeedBehavior):
         return float(np.min(r[hit])) if hit.any() else math.inf
 
     def vote(self, inputs: Inputs) -> float | None:
-        scan = inputs.get("scan")
-        if not isinstance(scan, RangeScan):
+        scan = inputs[self.scan]
+        if scan is None:
             return None
         d = self.nearest_ahead(scan)
         return ramp(d, self.stop_distance, self.slow_distance, self.space.hi)

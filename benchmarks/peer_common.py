@@ -222,7 +222,7 @@ class ArbiterLogic:
             )
             yield "drive", self.dc.encode(drive)
         for core, result in zip(self.cores, results, strict=True):
-            yield f"report_{core.kind}", self.rc.encode(result.report)
+            yield f"report_{core.name}", self.rc.encode(result.report)
 
 
 class BridgeLogic:

@@ -112,13 +112,15 @@ def test_weight_tables_apply_by_version_and_keep_state() -> None:
     core = TurnCore("turn", ArbiterConfig())
     core.offer(tv("a", 0.1), T0)
     core.offer(tv("b", -0.1), T0)
-    assert core.apply_table(
+    assert core.store.apply_table(
         WeightTable(arbiter="turn", mode="m1", version=5, weights={"a": 1.0, "b": 0.0})
     )
-    assert not core.apply_table(WeightTable(arbiter="turn", mode="old", version=4, weights={}))
-    assert not core.apply_table(WeightTable(arbiter="other", mode="x", version=9, weights={}))
+    assert not core.store.apply_table(
+        WeightTable(arbiter="turn", mode="old", version=4, weights={})
+    )
+    assert not core.store.apply_table(WeightTable(arbiter="other", mode="x", version=9, weights={}))
     r = core.cycle(T0, ORIGIN)
-    assert r.command == pytest.approx(0.1, abs=2e-3) and core.mode == "m1"
+    assert r.command == pytest.approx(0.1, abs=2e-3) and core.store.mode == "m1"
     assert set(core.latest) == {"a", "b"}  # votes survive a table change
 
 

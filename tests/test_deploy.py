@@ -145,3 +145,38 @@ def test_damn_check_cli_refuses_with_field(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "ok" in r.stdout
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-0.5"])
+def test_weights_must_be_finite_and_nonnegative(tmp_path: Path, value: str) -> None:
+    arb = f'params = {{ kind = "turn", turn = {{ weights = {{ b1 = {value} }} }} }}'
+    text = BASE.replace('name = "arb"', 'name = "turn"').replace('params = { kind = "turn" }', arb)
+    with pytest.raises(DeploymentError) as e:
+        validate(write(tmp_path, text))
+    assert "weights.b1" in str(e.value) and "process[0] ('turn')" in str(e.value), str(e.value)
+    modes = (
+        BASE.replace('name = "arb"', 'name = "turn"')
+        + f'[modes]\ninitial = "m"\n[modes.table.m.turn]\nb1 = {value}\n'
+    )
+    with pytest.raises(DeploymentError) as e:
+        validate(write(tmp_path, modes))
+    assert "table.m.turn.b1" in str(e.value), str(e.value)
+
+
+def test_default_weight_must_be_finite(tmp_path: Path) -> None:
+    arb = 'params = { kind = "turn", turn = { default_weight = inf } }'
+    text = BASE.replace('name = "arb"', 'name = "turn"').replace('params = { kind = "turn" }', arb)
+    with pytest.raises(DeploymentError) as e:
+        validate(write(tmp_path, text))
+    assert "default_weight" in str(e.value)
+
+
+def test_wiring_bridge_without_a_command_publisher(tmp_path: Path) -> None:
+    bridge = '[[process]]\nname = "bridge"\nentry = "bridges.vehicle:VehicleBridge"\nparams = { driver = "sim" }\n'
+    text = BASE.replace('name = "arb"', 'name = "turn"') + bridge
+    problems = check_wiring(load_deployment(write(tmp_path, text)))
+    assert problems == [
+        "'bridge' reads cmd/drive, which no process publishes (commands: ['cmd/turn'])"
+    ], problems
+    drive = text.replace('params = { kind = "turn" }', 'params = { kind = "drive" }')
+    assert check_wiring(load_deployment(write(tmp_path, drive))) == []

@@ -93,25 +93,25 @@ async def test_arbiter_applies_mode_change_next_cycle_and_restarted_arbiter_asks
     async def start_arbiter() -> tuple[ArbiterNode, asyncio.Task[None]]:
         arb = ArbiterNode("turn", ns="t", kind="turn", rate_hz=10)
         task = asyncio.create_task(serve(arb, MemoryTransport(net), clock=clock))
-        await wait_for(lambda: arb.cores[0].weights_version >= 0, what="table fetched at start")
+        await wait_for(lambda: arb.stores[0].weights_version >= 0, what="table fetched at start")
         return arb, task
 
     arb, arb_task = await start_arbiter()
-    core = arb.cores[0]
-    assert core.mode == "road" and core.weights == SPEC["table"]["road"]["turn"]
+    core, store = arb.cores[0], arb.stores[0]
+    assert store.mode == "road" and store.weights == SPEC["table"]["road"]["turn"]
     before = core.seq
     mm.set_mode("offroad", "test")
     await asyncio.sleep(0)
     for _ in range(3):
         clock.advance(0.1)
         await asyncio.sleep(0.01)
-    await wait_for(lambda: core.mode == "offroad", what="offroad applied")
+    await wait_for(lambda: store.mode == "offroad", what="offroad applied")
     assert core.seq <= before + 3  # applied within the next cycles, state kept
     arb_task.cancel()
     await asyncio.gather(arb_task, return_exceptions=True)
     # A restarted arbiter picks up the current mode at once (it asks the manager).
     arb2, arb2_task = await start_arbiter()
-    assert arb2.cores[0].mode == "offroad"
+    assert arb2.stores[0].mode == "offroad"
     arb2_task.cancel()
     mm_task.cancel()
     await asyncio.gather(arb2_task, mm_task, return_exceptions=True)

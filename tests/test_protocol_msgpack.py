@@ -23,6 +23,7 @@ import msgpack  # type: ignore[import-untyped]
 import msgspec
 import pytest
 
+from damn.arbiters.store import STORE_REASONS, Status
 from damn.messages import (
     ANY_CODEC,
     MESSAGE_TYPES,
@@ -181,10 +182,21 @@ def test_doc_lists_every_refusal_reason() -> None:
     assert tuple(rows) == WIRE_REASONS
 
 
+def _validity(sub: str) -> str:
+    parts = re.split(r"^### (.+)$", SECTIONS["Validity rules of an arbiter"], flags=re.M)
+    return dict(zip(parts[1::2], parts[2::2], strict=True))[sub]
+
+
 def test_doc_lists_every_validity_status_in_order() -> None:
-    items = re.findall(r"^\d+\. `([a-z_]+)`:", SECTIONS["Validity rules of an arbiter"], re.M)
+    items = re.findall(r"^\d+\. `([a-z_]+)`:", _validity("Every cycle"), re.M)
     assert items == ["unknown", "zero_weight", "future", "stale", "pose", "space", "valid"]
     assert set(items) == set(typing.get_args(BehaviorStatus))
+    assert items == list(typing.get_args(Status))
+
+
+def test_doc_lists_every_receipt_refusal() -> None:
+    items = re.findall(r"^\d+\. `([a-z_]+)`:", _validity("On receipt"), re.M)
+    assert tuple(items) == STORE_REASONS
 
 
 def _documented_keys() -> set[str]:
@@ -365,6 +377,9 @@ BUILT: dict[str, dict[str, Any]] = {
         chosen_bin=4,
         command=0.125,
         latency_s={"avoid": 0.125},
+        axes=[],
+        chosen_index=[4],
+        decision={"curvature": 0.125},
     ),
     "NodeStatus": _m(
         "NodeStatus",

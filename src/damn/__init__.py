@@ -16,8 +16,18 @@ Only the names below are the public API; everything else may change.
 
 from __future__ import annotations
 
-from damn.arbiter import ArbiterConfig, ArbiterNode, SpeedCore, TurnCore
-from damn.behavior import Inputs, SpeedBehavior, TurnBehavior
+from damn.arbiters import (
+    ArbiterConfig,
+    ArbiterCore,
+    ArbiterNode,
+    CoreConfig,
+    Decision,
+    DriveCore,
+    SpeedCore,
+    TurnCore,
+    VoteStore,
+)
+from damn.behavior import Behavior, Input, Inputs, SpeedBehavior, TurnBehavior
 from damn.bus import Bus, Statistics
 from damn.clock import Clock, ManualClock, Rate, SimClock, SystemClock
 from damn.fusion import (
@@ -64,7 +74,9 @@ from damn.version import __version__
 __all__ = [
     "SCHEMA_VERSION",
     "ArbiterConfig",
+    "ArbiterCore",
     "ArbiterNode",
+    "Behavior",
     "BridgeCounters",
     "BridgeDriver",
     "Bus",
@@ -72,6 +84,9 @@ __all__ = [
     "Codec",
     "CommandDriver",
     "CommandSpace",
+    "CoreConfig",
+    "Decision",
+    "DriveCore",
     "FusionResult",
     "FusionResult2D",
     "GateCounters",
@@ -79,6 +94,7 @@ __all__ = [
     "GateState",
     "GatedBridge",
     "GridSpace",
+    "Input",
     "Inputs",
     "ManualClock",
     "NoValidVotes",
@@ -93,6 +109,7 @@ __all__ = [
     "Topics",
     "TurnBehavior",
     "TurnCore",
+    "VoteStore",
     "WireError",
     "ZenohSettings",
     "__version__",

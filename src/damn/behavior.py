@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import socket
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,27 +25,74 @@ from damn.bus import Publisher, Subscription
 from damn.messages import (
     Message,
     Pose2D,
-    SpaceSpec,
     SpeedVotes,
     TurnVotes,
     VehicleState,
     VoteHeader,
     pack_f32,
+    space_spec,
 )
 from damn.node import Node
-from damn.spaces import CommandSpace, curvature_space, speed_space
+from damn.spaces import CommandSpace, GridSpace, curvature_space, speed_space
+from damn.wiring import Port, Wiring
 
 ORIGIN = Pose2D(x=0.0, y=0.0, theta=0.0)
+
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+class Input(Generic[T]):
+    """A declared input of a behavior: a message type on a key, as a class attribute.
+
+    ``key`` is relative to ``damn/<ns>/`` and may name the behavior's
+    attributes in braces (``"teleop/{operator}"``). The runtime subscribes to
+    it (latest value) and ``inputs[self.scan]`` reads it, typed ``T | None``::
+
+        class Avoid(TurnBehavior):
+            scan = Input(RangeScan, "sensor/scan")
+
+            def vote(self, inputs):
+                scan = inputs[self.scan]  # RangeScan | None
+    """
+
+    def __init__(self, type_: type[T], key: str) -> None:
+        self.type = type_
+        self.key = key
+        self.name = ""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def resolve(self, node: Node) -> str:
+        """The concrete key for ``node`` (its namespace and attributes)."""
+        return f"{node.topics.prefix}/{self.key.format_map(vars(node))}"
+
+    def __repr__(self) -> str:
+        return f"Input({self.type.__name__}, {self.key!r})"
 
 
 class Inputs:
     """The latest message of each declared input (``None`` until one arrives).
 
-    Attribute access reads an input: ``inputs.state``, ``inputs.scan``.
+    ``inputs[an_input]`` reads a declared :class:`Input` with its type;
+    ``inputs.state`` is the vehicle state; ``inputs.get(name)`` (and attribute
+    access, untyped) read any input by name.
     """
 
     def __init__(self, **values: Any) -> None:
         self._values: dict[str, Any] = dict(values)
+
+    def __getitem__(self, inp: Input[T]) -> T | None:
+        value = self._values.get(inp.name)
+        return value if isinstance(value, inp.type) else None
+
+    @property
+    def state(self) -> VehicleState | None:
+        """The latest vehicle state (input ``state``)."""
+        value = self._values.get("state")
+        return value if isinstance(value, VehicleState) else None
 
     def __getattr__(self, name: str) -> Any:
         try:
@@ -64,15 +111,21 @@ class Inputs:
         return all(self._values.get(n) is not None for n in names)
 
 
-def space_spec(space: CommandSpace) -> SpaceSpec:
-    """The wire description of a command space."""
-    return SpaceSpec(kind=space.kind, lo=space.lo, hi=space.hi, n=space.n)  # type: ignore[arg-type]
+class Behavior(Node, Generic[R]):
+    """Base of every behavior, generic over what :meth:`vote` returns (``R``).
 
+    A subclass for a new kind of vote sets :attr:`vote_type` (the wire
+    message), :attr:`default_arbiter`, and implements :meth:`build` (stamped
+    header + ``vote()``'s result -> message); behavior authors then subclass
+    it and write :meth:`vote`. :class:`TurnBehavior` and
+    :class:`SpeedBehavior` are the two built-in cases. Inputs are declared as
+    :class:`Input` class attributes (or by overriding :meth:`inputs`).
+    """
 
-class _BehaviorBase(Node):
     role: ClassVar[str] = "behavior"
     default_arbiter: ClassVar[str] = "turn"
-    space: CommandSpace  # the command space this behavior votes over (set by subclasses)
+    vote_type: ClassVar[type[Message]]
+    space: Any  # the command space this behavior votes over (set by subclasses), or None
 
     def __init__(
         self,
@@ -105,22 +158,41 @@ class _BehaviorBase(Node):
         self.instance = f"{socket.gethostname()}:{os.getpid()}"
 
     def inputs(self) -> dict[str, tuple[str, Any]]:
-        """Declare inputs: ``{name: (key expression, message type)}``.
+        """Every input: ``{name: (key expression, message type)}``.
 
-        Called once in ``setup``. The default is the vehicle state as ``state``;
-        override and extend (``{**super().inputs(), "scan": (...)}``).
+        Called once in ``setup``: the vehicle state as ``state``, and every
+        :class:`Input` class attribute. Override and extend for inputs whose
+        key is computed (``{**super().inputs(), "scan": (...)}``).
         """
-        return {"state": (self.topics.state(self.vehicle), VehicleState)}
+        out: dict[str, tuple[str, Any]] = {"state": (self.topics.state(self.vehicle), VehicleState)}
+        for klass in reversed(type(self).__mro__):
+            for name, value in vars(klass).items():
+                if isinstance(value, Input):
+                    out[name] = (value.resolve(self), value.type)
+        return out
 
     def info(self) -> dict[str, str]:
         return {"arbiter": self.arbiter, "rate_hz": f"{self.rate_hz:g}", "seq": str(self.seq)}
+
+    def wiring(self) -> Wiring:
+        w = Wiring()
+        w.publishes.append(
+            Port(
+                self.topics.votes(self.arbiter, self.name),
+                self.vote_type,
+                space=getattr(self, "space", None),
+            )
+        )
+        for key, type_ in self.inputs().values():
+            w.subscribes.append(Port(key, type_))
+        return w
 
     async def setup(self) -> None:
         for input_name, (key, type_) in self.inputs().items():
             self._subs[input_name] = self.bus.subscribe(key, type_, delivery="latest")
             self.current.set(input_name, None)
         self._pub: Publisher[Any] = self.bus.publisher(
-            self.topics.votes(self.arbiter, self.name), self._message_type()
+            self.topics.votes(self.arbiter, self.name), self.vote_type
         )
 
     async def run(self) -> None:
@@ -160,7 +232,7 @@ class _BehaviorBase(Node):
             ttl_s=self.ttl_s,
             instance=self.instance,
         )
-        self._pub.publish(self._build(header, result))
+        self._pub.publish(self.build(header, result))
 
     def stamp_ns(self) -> int:
         """The timestamp put on a vote: now, on the node's clock."""
@@ -171,11 +243,12 @@ class _BehaviorBase(Node):
         state = self.current.get("state")
         return state.pose if isinstance(state, VehicleState) else ORIGIN
 
-    def _clip(self, votes: Any, space: CommandSpace) -> bytes:
+    def _clip(self, votes: Any, space: CommandSpace | GridSpace) -> bytes:
         a = np.asarray(votes, dtype=np.float64)
-        if a.shape != (space.n,):
+        shape = space.shape if isinstance(space, GridSpace) else (space.n,)
+        if a.shape != shape:
             raise ValueError(
-                f"{self.name}.vote() returned shape {a.shape}, the space has {space.n} options"
+                f"{self.name}.vote() returned shape {a.shape}, the space has shape {shape}"
             )
         bad = ~np.isfinite(a) | (a < -1.0) | (a > 1.0)
         if bad.any():
@@ -183,18 +256,22 @@ class _BehaviorBase(Node):
             a = np.clip(np.nan_to_num(a, nan=-1.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
         return pack_f32(a)
 
-    def _message_type(self) -> type[Message]:
-        raise NotImplementedError
+    def build(self, header: VoteHeader, result: R) -> Message:
+        """The message to publish for ``vote()``'s ``result`` under ``header``
+        (called on every tick that voted; raise ValueError for a bad result)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement build()")
 
-    def _build(self, header: VoteHeader, result: Any) -> Message:
-        raise NotImplementedError
+    def vote(self, inputs: Inputs) -> R | None:
+        """Override: compute this behavior's votes from ``inputs`` (or None to skip).
 
-    def vote(self, inputs: Inputs) -> Any:
-        """Override: compute this behavior's votes from ``inputs`` (or None to skip)."""
-        raise NotImplementedError
+        Called at ``rate_hz`` on the node's clock; synchronous, pure and fast."""
+        raise NotImplementedError(f"{type(self).__name__} must implement vote()")
 
 
-class TurnBehavior(_BehaviorBase):
+_BehaviorBase = Behavior  # the former private name (navbench, older code)
+
+
+class TurnBehavior(Behavior[NDArray[np.float64]]):
     """A behavior that votes in [-1, +1] for each curvature of the turn space.
 
     ``vote`` returns an array of ``space.n`` values (``self.space.values`` are
@@ -203,6 +280,7 @@ class TurnBehavior(_BehaviorBase):
     """
 
     default_arbiter = "turn"
+    vote_type = TurnVotes
 
     def __init__(
         self,
@@ -216,17 +294,11 @@ class TurnBehavior(_BehaviorBase):
         self.space = curvature_space(bins, max_curvature)
         self._spec = space_spec(self.space)
 
-    def _message_type(self) -> type[Message]:
-        return TurnVotes
-
-    def _build(self, header: VoteHeader, result: Any) -> Message:
+    def build(self, header: VoteHeader, result: NDArray[np.float64]) -> Message:
         return TurnVotes(header=header, space=self._spec, votes=self._clip(result, self.space))
 
-    def vote(self, inputs: Inputs) -> NDArray[np.float64] | None:
-        raise NotImplementedError(f"{type(self).__name__} must implement vote()")
 
-
-class SpeedBehavior(_BehaviorBase):
+class SpeedBehavior(Behavior[float | NDArray[np.float64]]):
     """A behavior that limits speed.
 
     ``vote`` returns a float (the highest speed it accepts, m/s: the arbiter
@@ -235,6 +307,7 @@ class SpeedBehavior(_BehaviorBase):
     """
 
     default_arbiter = "speed"
+    vote_type = SpeedVotes
 
     def __init__(
         self,
@@ -248,16 +321,10 @@ class SpeedBehavior(_BehaviorBase):
         self.space = speed_space(bins, max_speed)
         self._spec = space_spec(self.space)
 
-    def _message_type(self) -> type[Message]:
-        return SpeedVotes
-
-    def _build(self, header: VoteHeader, result: Any) -> Message:
+    def build(self, header: VoteHeader, result: float | NDArray[np.float64]) -> Message:
         if isinstance(result, int | float | np.floating):
             value = float(result)
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"{self.name}.vote() returned max speed {value}")
             return SpeedVotes(header=header, max_speed=value)
         return SpeedVotes(header=header, space=self._spec, votes=self._clip(result, self.space))
-
-    def vote(self, inputs: Inputs) -> float | NDArray[np.float64] | None:
-        raise NotImplementedError(f"{type(self).__name__} must implement vote()")

@@ -138,6 +138,18 @@ class Subscription(Generic[M]):
         stats.bytes_in += nbytes
         return out
 
+    def drain_raw(self) -> list[tuple[str, bytes]]:
+        """Every pending sample, oldest first, *undecoded* (never waits).
+
+        For receivers with rules of their own (the arbiter's vote store decodes
+        newest first and counts each refusal); they report bad payloads with
+        ``bus.stats.bad``. The samples count in ``msgs_in`` / ``bytes_in``.
+        """
+        raw = self._raw.inbox.drain()
+        self._stats.msgs_in += len(raw)
+        self._stats.bytes_in += sum(len(d) for _, d in raw)
+        return raw
+
     def drain_newest(self, ident: Callable[[bytes], Hashable]) -> list[tuple[str, M]]:
         """Every pending message, keeping only the newest per ``(key, ident(payload))``.
 

@@ -251,70 +251,55 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
 
 def check_wiring(dep: Deployment) -> list[str]:
     """Problems a schema cannot see (empty list: fine). Instantiates every node
-    class with its parameters (``__init__`` is pure configuration), offline."""
-    from damn.arbiter import ArbiterNode
-    from damn.behavior import _BehaviorBase
+    class with its parameters (``__init__`` is pure configuration), offline, and
+    checks the wiring every node declares (:meth:`damn.node.Node.wiring`)."""
     from damn.node import make_node
+    from damn.wiring import Wiring
+    from damn.wiring import check as check_ports
 
     problems: list[str] = []
-    behaviors: dict[str, _BehaviorBase] = {}
-    cores: dict[str, Any] = {}
+    wirings: dict[str, Wiring] = {}
     for i, spec in enumerate(dep.process):
         if not spec.enabled:
             continue
         try:
             node = make_node(spec.entry, spec.name, {"ns": dep.namespace, **spec.params})
+            wirings[spec.name] = node.wiring()
         except Exception as e:  # any failure to configure is reported, not raised
             problems.append(f"process[{i}] ({spec.name!r}): {e}")
             continue
-        if isinstance(node, _BehaviorBase):
-            behaviors[spec.name] = node
-        elif isinstance(node, ArbiterNode):
-            for core in node.cores:
-                if core.name in cores:
-                    problems.append(
-                        f"process[{i}] ({spec.name!r}): arbiter {core.name!r} defined twice"
-                    )
-                cores[core.name] = core
-    for name, b in behaviors.items():
-        target = cores.get(b.arbiter)
-        if target is None:
-            problems.append(
-                f"behavior {name!r} votes for arbiter {b.arbiter!r}, which no process runs "
-                f"(arbiters: {sorted(cores) or 'none'})"
-            )
-            continue
-        space = b.space
-        if target.kind == "turn" or target.config.speed_mode == "bins":
-            if (space.kind, space.n, space.lo, space.hi) != (
-                target.space.kind,
-                target.space.n,
-                target.space.lo,
-                target.space.hi,
-            ):
-                problems.append(
-                    f"behavior {name!r} votes over {space.kind} n={space.n} "
-                    f"[{space.lo:g}, {space.hi:g}] but arbiter {b.arbiter!r} uses "
-                    f"{target.space.kind} n={target.space.n} [{target.space.lo:g}, {target.space.hi:g}]"
-                )
+    problems += check_ports(wirings, prefix=f"damn/{dep.namespace}/")
+    # Arbiter names (the vote subscriptions) and which arbiter each behavior votes for.
+    cores = {
+        p.key.split("/votes/", 1)[1].split("/", 1)[0]
+        for w in wirings.values()
+        for p in w.subscribes
+        if "/votes/" in p.key
+    }
+    votes_for = {
+        name: p.key.split("/votes/", 1)[1].split("/", 1)[0]
+        for name, w in wirings.items()
+        for p in w.publishes
+        if "/votes/" in p.key
+    }
     if dep.modes is not None:
         for mode, arbiters in dep.modes.table.items():
             for arbiter, weights in arbiters.items():
                 if arbiter not in cores:
                     problems.append(f"modes.table.{mode}: unknown arbiter {arbiter!r}")
                 for behavior in weights:
-                    if behavior not in behaviors:
+                    if behavior not in votes_for:
                         problems.append(
                             f"modes.table.{mode}.{arbiter}: unknown behavior {behavior!r}"
                         )
-                    elif arbiter in cores and behaviors[behavior].arbiter != arbiter:
+                    elif arbiter in cores and votes_for[behavior] != arbiter:
                         problems.append(
                             f"modes.table.{mode}.{arbiter}.{behavior}: that behavior votes for "
-                            f"{behaviors[behavior].arbiter!r}"
+                            f"{votes_for[behavior]!r}"
                         )
         for gi, group in enumerate(dep.modes.exclusive):
             for behavior in group:
-                if behavior not in behaviors:
+                if behavior not in votes_for:
                     problems.append(f"modes.exclusive[{gi}]: unknown behavior {behavior!r}")
             for mode, arbiters in dep.modes.table.items():
                 for arbiter, weights in arbiters.items():

@@ -62,6 +62,7 @@ from damn.bus import Publisher, Subscription
 from damn.clock import NS
 from damn.messages import EStop, Message, WireError
 from damn.node import Node, load_entry
+from damn.wiring import Port, Wiring
 
 C = TypeVar("C")
 """The command type of a gate (any value; a bridge's is a Message)."""
@@ -488,6 +489,15 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
     def state_key(self) -> str:
         """Where measured states are republished: ``state/<state_name>``."""
         return self.topics.state(self.state_name)
+
+    def wiring(self) -> Wiring:
+        return Wiring(
+            publishes=[Port(self.state_key(), self.state_type)],
+            subscribes=[
+                Port(self.command_key(), self.command_type),
+                Port(self.topics.estop, EStop),
+            ],
+        )
 
     # ------------------------------------------------------------------ configuration
 

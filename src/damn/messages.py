@@ -166,6 +166,11 @@ class SpaceSpec(msgspec.Struct, frozen=True, kw_only=True):
             raise WireError("range", f"space.n must be in [2, 100000], got {self.n}")
 
 
+def space_spec(space: Any) -> SpaceSpec:
+    """The wire description of a 1-D command space (a :class:`damn.spaces.CommandSpace`)."""
+    return SpaceSpec(kind=space.kind, lo=space.lo, hi=space.hi, n=space.n)
+
+
 # --------------------------------------------------------------------------- votes
 
 
@@ -477,8 +482,10 @@ class ArbiterReport(Message, frozen=True, kw_only=True):
     """Published every arbiter cycle: what came in, what was counted, what won.
 
     ``status`` is ``"ok"`` when a command was sent and ``"no_valid_votes"``
-    when none was. Curves are float32 bytes over ``space``; ``chosen_bin`` is
-    -1 and ``command`` is None when no command was sent. ``latency_s`` maps
+    when none was. Curves are float32 bytes over ``space`` (over ``axes``,
+    row-major, for an n-D space); ``chosen_bin`` is -1 and ``command`` is None
+    when no command was sent, and for an n-D space, where ``chosen_index`` and
+    ``decision`` carry the choice. ``latency_s`` maps
     each counted behavior to the time from its vote's stamp to the command.
     """
 
@@ -496,6 +503,10 @@ class ArbiterReport(Message, frozen=True, kw_only=True):
     chosen_bin: int = -1
     command: float | None = None
     latency_s: dict[str, float] = {}
+    # Any space (added in v1 with defaults; the 1-D fields above stay for 1-D cores):
+    axes: list[SpaceSpec] = []  # the axes of an n-D command space (empty: ``space``)
+    chosen_index: list[int] = []  # index of the winning option along each axis
+    decision: dict[str, float] = {}  # the command sent, by value name (e.g. curvature, speed)
 
 
 class NodeStatus(Message, frozen=True, kw_only=True):

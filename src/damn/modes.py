@@ -20,6 +20,7 @@ sure behaviors with mutually exclusive goals never act at once.
 from __future__ import annotations
 
 import json
+import math
 import time
 from typing import Any, ClassVar
 
@@ -47,7 +48,7 @@ class ModesSpec(BaseModel):
 
     initial: str
     table: dict[str, dict[str, dict[str, float]]]
-    default_weight: float = Field(0.0, ge=0)
+    default_weight: float = Field(0.0, ge=0, allow_inf_nan=False)
     transitions: list[Transition] = Field(default_factory=list)
     exclusive: list[list[str]] = Field(default_factory=list)
 
@@ -64,8 +65,11 @@ class ModesSpec(BaseModel):
         for mode, arbiters in self.table.items():
             for arbiter, weights in arbiters.items():
                 for behavior, w in weights.items():
-                    if w < 0:
-                        raise ValueError(f"table.{mode}.{arbiter}.{behavior}: weight {w} < 0")
+                    if not math.isfinite(w) or w < 0:
+                        raise ValueError(
+                            f"table.{mode}.{arbiter}.{behavior}: weight must be finite "
+                            f"and >= 0, got {w}"
+                        )
         return self
 
 

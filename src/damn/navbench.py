@@ -19,7 +19,7 @@ process on one simulated clock instead:
   decode would check it), and share one :class:`~damn.clock.ManualClock`; each node's
   own ``setup`` declares its publishers and subscriptions on it, and the lockstep loop
   then calls what the node's rate loops would call (``VehicleBridge.cycle``,
-  ``_BehaviorBase.step``, ``ArbiterNode.cycle``; the bridge's ``submit`` for each
+  ``Behavior.step``, ``ArbiterNode.cycle``; the bridge's ``submit`` for each
   drive command) and steps the simulator as ``SimNode.run`` does;
 - the run is scored by :func:`damn.demo.summarize` from the simulator's
   :class:`~damn.messages.SimStatus` messages, as the demo's monitor scores it.
@@ -53,13 +53,13 @@ from typing import Any, cast
 import numpy as np
 
 from damn.arbiter import ArbiterNode
-from damn.behavior import _BehaviorBase
+from damn.behavior import Behavior
 from damn.bridge import VehicleBridge
-from damn.bus import Bus
+from damn.bus import Bus, Statistics
 from damn.clock import NS, ManualClock
 from damn.demo import MissionMonitor, build_demo_deployment, summarize
 from damn.deploy import Deployment, ProcessSpec, add_project_paths
-from damn.messages import ArbiterReport, Message, SimStatus, WireError
+from damn.messages import ArbiterReport, Message, SimStatus, WireError, encode
 from damn.node import Node, make_node
 from damn.sim.node import SimNode
 from damn.sim.world import SCENARIO_KINDS, Scenario, load_scenario
@@ -132,6 +132,11 @@ class _Sub:
         self._fifo.clear()
         return out
 
+    def drain_raw(self) -> list[tuple[str, bytes]]:
+        """Like :meth:`damn.bus.Subscription.drain_raw`: every pending message, encoded
+        again (the arbiter's vote store decodes and checks as on the real bus)."""
+        return [(key, encode(msg)) for key, msg in self.drain()]
+
     def drain_newest(self, ident: Any) -> list[tuple[str, Any]]:
         """Like :meth:`damn.bus.Subscription.drain_newest`; messages here are already
         decoded, so the newest per (key, sending instance) is kept."""
@@ -194,6 +199,7 @@ class LocalBus:
 
     def __init__(self) -> None:
         self.transport = _LocalTransport()
+        self.stats = Statistics()
         self.subs: list[_Sub] = []
         self.published = 0
         self.bad: dict[str, int] = {}
@@ -300,7 +306,7 @@ def _nodes(
     dt: float,
     disable: Sequence[str] = (),
     params: Mapping[str, Mapping[str, Any]] | None = None,
-) -> tuple[SimNode, VehicleBridge, ArbiterNode, list[_BehaviorBase]]:
+) -> tuple[SimNode, VehicleBridge, ArbiterNode, list[Behavior[Any]]]:
     names = {p.name for p in dep.process}
     unknown = (set(disable) | set(params or {})) - names
     if unknown:
@@ -308,7 +314,7 @@ def _nodes(
     sim: SimNode | None = None
     bridge: VehicleBridge | None = None
     arbiter: ArbiterNode | None = None
-    behaviors: list[_BehaviorBase] = []
+    behaviors: list[Behavior[Any]] = []
     for spec in dep.process:
         if not spec.enabled or spec.name in disable:
             continue
@@ -319,7 +325,7 @@ def _nodes(
             bridge = _only(bridge, node, "vehicle bridge")
         elif isinstance(node, ArbiterNode):
             arbiter = _only(arbiter, node, "arbiter")
-        elif isinstance(node, _BehaviorBase):
+        elif isinstance(node, Behavior):
             behaviors.append(node)
         else:
             raise ValueError(
@@ -476,7 +482,7 @@ def _run(
     sim: SimNode,
     bridge: VehicleBridge,
     arbiter: ArbiterNode,
-    behaviors: list[_BehaviorBase],
+    behaviors: list[Behavior[Any]],
     bus: LocalBus,
     clock: ManualClock,
     limit_s: float,
@@ -491,7 +497,7 @@ def _run(
     drive_sub: Any = cast(Any, bridge)._drive  # what the bridge's reader task drains
     t = sim.topics
     status_sub = bus.subscribe(t.sim_status, SimStatus, capacity=1 << 20)
-    turn_name = arbiter.cores[0].name
+    turn_name = arbiter.stores[0].arbiter
     report_sub = bus.subscribe(t.report(turn_name), ArbiterReport, capacity=1 << 20)
 
     start = clock.now_ns()

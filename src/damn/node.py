@@ -38,6 +38,7 @@ from damn.messages import ClockTick, NodeStatus
 from damn.settings import ZenohSettings
 from damn.topics import Topics, check_name
 from damn.transport.base import Transport
+from damn.wiring import Wiring
 
 log = logging.getLogger("damn.node")
 
@@ -132,6 +133,11 @@ class Node:
     def info(self) -> dict[str, str]:
         """Extra key/values for this node's status (override to add)."""
         return {}
+
+    def wiring(self) -> Wiring:
+        """What this node publishes and subscribes, from its configuration alone
+        (called before ``setup``, offline, by ``damn check``; override to declare)."""
+        return Wiring()
 
     async def setup(self) -> None:
         """Called once after joining the bus, before :meth:`run`."""

@@ -1,0 +1,35 @@
+"""Arbiters: the vote store, the core protocol, the built-in cores and the node hosting them.
+
+- :mod:`damn.arbiters.store` — :class:`VoteStore`, the receiver's rules for any vote type.
+- :mod:`damn.arbiters.core` — :class:`ArbiterCore` (declare vote, command and config
+  types; ``decide`` once per cycle) and :class:`Decision`.
+- :mod:`damn.arbiters.steer` — the turn, speed and drive cores (the paper's first scheme).
+- :mod:`damn.arbiters.node` — :class:`ArbiterNode`, the process hosting any list of cores.
+"""
+
+from __future__ import annotations
+
+from .core import ArbiterCore, CoreConfig, Decision
+from .node import ArbiterNode, Kind
+from .steer import ArbiterConfig, CycleResult, DriveCore, SpeedCore, Strategy, TurnCore
+from .store import STORE_REASONS, Kept, Rules, Status, VoteStore, angle_diff
+
+__all__ = [
+    "STORE_REASONS",
+    "ArbiterConfig",
+    "ArbiterCore",
+    "ArbiterNode",
+    "CoreConfig",
+    "CycleResult",
+    "Decision",
+    "DriveCore",
+    "Kept",
+    "Kind",
+    "Rules",
+    "SpeedCore",
+    "Status",
+    "Strategy",
+    "TurnCore",
+    "VoteStore",
+    "angle_diff",
+]

@@ -1,0 +1,250 @@
+"""The arbiter process: hosts any list of cores on one cycle (layer 5).
+
+For every vote store of every core it subscribes to ``votes/<arbiter>/*``
+(FIFO, bounded) and ``weights/<arbiter>`` (latest), and it follows the
+vehicle state for the ``pose`` rule and the behaviors' liveliness tokens.
+Each cycle it hands the pending samples to the stores (which decode, check
+and keep the newest valid vote per behavior, see
+:mod:`damn.arbiters.store`), lets every core decide, then publishes the
+commands (``cmd/<arbiter>``) and after them the reports (``report/<arbiter>``:
+a report carries every vote and costs more to encode).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import Counter
+from typing import Any, ClassVar, Literal
+
+from damn.bus import Publisher, Subscription
+from damn.messages import ArbiterReport, Pose2D, VehicleState, WeightTable
+from damn.node import Node, load_entry
+from damn.wiring import Port, Wiring
+
+from .core import ArbiterCore
+from .steer import ArbiterConfig, DriveCore, SpeedCore, TurnCore
+from .store import VoteStore
+
+Kind = Literal["turn", "speed", "drive"]
+
+
+def _config(value: dict[str, Any] | ArbiterConfig | None) -> ArbiterConfig:
+    return value if isinstance(value, ArbiterConfig) else ArbiterConfig(**(value or {}))
+
+
+class ArbiterNode(Node):
+    """An arbiter process hosting one or more :class:`~damn.arbiters.core.ArbiterCore`.
+
+    The built-in ``kind`` s: ``turn`` and ``speed`` (one core named after the
+    process, configured by ``turn`` / ``speed``), and ``drive`` (a
+    :class:`~damn.arbiters.steer.DriveCore`: a turn core ``turn_name``, a
+    speed core ``speed_name`` and the vehicle's ``cmd/drive``). Any other
+    scheme: ``core = "module:Class"`` (an ArbiterCore subclass, named after
+    the process) with its ``config``; or ``cores`` given directly (in code).
+    ``rate_hz`` is the fixed cycle; with ``on_arrival=True`` the arbiter also
+    cycles as soon as votes arrive, at most once per ``min_interval_s``.
+    """
+
+    role: ClassVar[str] = "arbiter"
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        ns: str | None = None,
+        kind: Kind = "turn",
+        core: str | type[ArbiterCore] | None = None,
+        config: dict[str, Any] | None = None,
+        cores: list[ArbiterCore] | None = None,
+        rate_hz: float = 10.0,
+        on_arrival: bool = False,
+        min_interval_s: float = 0.002,
+        turn: dict[str, Any] | ArbiterConfig | None = None,
+        speed: dict[str, Any] | ArbiterConfig | None = None,
+        turn_name: str = "turn",
+        speed_name: str = "speed",
+        vehicle: str = "vehicle",
+        report: bool = True,
+        capacity: int = 65536,
+    ) -> None:
+        super().__init__(name, ns=ns)
+        if kind not in ("turn", "speed", "drive"):
+            raise ValueError(f"arbiter kind must be turn, speed or drive, got {kind!r}")
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        self.rate_hz = rate_hz
+        self.on_arrival = on_arrival
+        self.min_interval_s = min_interval_s
+        self.vehicle = vehicle
+        self.publish_reports = report
+        self.capacity = capacity
+        if cores is not None:
+            self.cores = list(cores)
+            self.kind = "custom"
+        elif core is not None:
+            cls = load_entry(core) if isinstance(core, str) else core
+            if not (isinstance(cls, type) and issubclass(cls, ArbiterCore)):
+                raise ValueError(f"core {core!r} is not an ArbiterCore subclass")
+            self.cores = [cls(name, config or {})]
+            self.kind = cls.__name__
+        elif kind == "turn":
+            self.cores = [TurnCore(name, _config(turn))]
+            self.kind = kind
+        elif kind == "speed":
+            self.cores = [SpeedCore(name, _config(speed))]
+            self.kind = kind
+        else:
+            self.cores = [
+                DriveCore(
+                    name, _config(turn), _config(speed), turn_name=turn_name, speed_name=speed_name
+                )
+            ]
+            self.kind = kind
+        names = [s.arbiter for c in self.cores for s in c.stores]
+        dup = [n for n, k in Counter(names).items() if k > 1]
+        if dup:
+            raise ValueError(f"arbiter {dup[0]!r} is hosted twice in {name!r}")
+        self.cycles = 0
+        self.cycles_without_command = 0
+        self.pose: Pose2D | None = None
+
+    @property
+    def stores(self) -> list[VoteStore[Any]]:
+        """Every vote store of every hosted core."""
+        return [s for c in self.cores for s in c.stores]
+
+    def wiring(self) -> Wiring:
+        t = self.topics
+        w = Wiring()
+        for core in self.cores:
+            for s in core.stores:
+                owner = next((p for p in _parts(core) if s in p.stores), core)
+                w.subscribes.append(Port(t.votes_all(s.arbiter), s.vote_type, owner.accepts))
+                w.subscribes.append(Port(t.weights(s.arbiter), WeightTable))
+                w.publishes.append(Port(t.report(s.arbiter), ArbiterReport))
+            for out, ctype in core.outputs().items():
+                w.publishes.append(Port(t.cmd(out), ctype))
+        w.subscribes.append(Port(t.state(self.vehicle), VehicleState))
+        return w
+
+    def info(self) -> dict[str, str]:
+        out = {"kind": self.kind, "cycles": str(self.cycles)}
+        subs = getattr(self, "_votes", [])
+        for i, store in enumerate(self.stores):
+            a = store.arbiter
+            out[f"{a}.mode"] = store.mode
+            out[f"{a}.behaviors"] = ",".join(sorted(store.kept))
+            for k, v in store.counters().items():
+                if k != "received":  # the inbox's count below includes what is still queued
+                    out[f"{a}.{k}" if k.startswith("status.") else f"{a}.votes_{k}"] = str(v)
+            if i < len(subs):
+                out[f"{a}.votes_received"] = str(subs[i].received)
+                out[f"{a}.votes_dropped"] = str(subs[i].dropped)
+        return out
+
+    async def setup(self) -> None:
+        t = self.topics
+        self._votes: list[Subscription[Any]] = []
+        self._weights: list[Subscription[Any]] = []
+        for store in self.stores:
+            store.on_bad = self.bus.stats.bad
+            self._votes.append(
+                self.bus.subscribe(
+                    t.votes_all(store.arbiter), store.vote_type, capacity=self.capacity
+                )
+            )
+            self._weights.append(
+                self.bus.subscribe(t.weights(store.arbiter), WeightTable, delivery="latest")
+            )
+        self._cmd_pubs: dict[str, Publisher[Any]] = {}
+        for core in self.cores:
+            for out, ctype in core.outputs().items():
+                self._cmd_pubs[out] = self.bus.publisher(t.cmd(out), ctype, kind="command")
+        self._report_pubs: dict[str, Publisher[Any]] = {
+            s.arbiter: self.bus.publisher(t.report(s.arbiter), ArbiterReport) for s in self.stores
+        }
+        self._state = self.bus.subscribe(t.state(self.vehicle), VehicleState, delivery="latest")
+        self._alive = self.bus.transport.watch_liveliness(t.alive_all("behavior"))
+        self.spawn(self._watch_liveliness(), name="liveliness")
+        await self._fetch_current_weights()
+
+    async def _fetch_current_weights(self) -> None:
+        """Ask the mode manager for the current tables, so a restarted arbiter
+        uses the current mode at once (no reply: keep the configured weights)."""
+        for store in self.stores:
+            for table in await self.bus.query(
+                self.topics.weights(store.arbiter), WeightTable, timeout=0.5
+            ):
+                store.apply_table(table)
+
+    async def _watch_liveliness(self) -> None:
+        while True:
+            ev = await self._alive.recv()
+            if not ev.alive:
+                behavior = self.topics.last_chunk(ev.key)
+                now = self.clock.now_ns()
+                gone = [store.forget(behavior, now) for store in self.stores]
+                if any(gone):
+                    self.log.info("behavior %s left (liveliness lost)", behavior)
+                    self._wake.set()
+
+    async def run(self) -> None:
+        self._wake = asyncio.Event()
+        if not self.on_arrival:
+            await self.every(self.rate_hz, self.cycle)
+            return
+        period = 1.0 / self.rate_hz
+        last = -math.inf
+        loop = asyncio.get_running_loop()
+        while True:
+            waits: list[asyncio.Future[Any]] = [
+                asyncio.ensure_future(s.wait()) for s in self._votes
+            ]
+            waits.append(asyncio.ensure_future(self._wake.wait()))
+            waits.append(asyncio.ensure_future(self.clock.sleep(period)))
+            try:
+                await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for w in waits:
+                    w.cancel()
+            self._wake.clear()
+            gap = loop.time() - last
+            if gap < self.min_interval_s:
+                await asyncio.sleep(self.min_interval_s - gap)
+            last = loop.time()
+            self.cycle()
+
+    def ingest(self) -> None:
+        """Take in everything pending: state, weight tables, votes."""
+        now = self.clock.now_ns()
+        state = self._state.drain()
+        if state:
+            self.pose = state[-1][1].pose
+        for store, wsub, vsub in zip(self.stores, self._weights, self._votes, strict=True):
+            for _, table in wsub.drain():
+                if store.apply_table(table):
+                    self.log.info(
+                        "%s: weights v%d (mode %s)", store.arbiter, table.version, table.mode
+                    )
+            store.ingest(vsub.drain_raw(), now)
+
+    def cycle(self) -> None:
+        """One arbitration cycle: ingest, decide, publish commands, then reports."""
+        self.ingest()
+        now = self.clock.now_ns()
+        self.cycles += 1
+        decisions = [core.decide(now, self.pose) for core in self.cores]
+        for d in decisions:
+            for out, cmd in d.commands.items():
+                self._cmd_pubs[out].publish(cmd)
+        if not decisions[0].commands:
+            self.cycles_without_command += 1
+        if self.publish_reports:
+            for d in decisions:
+                for rep in d.reports:
+                    self._report_pubs[rep.arbiter].publish(rep)
+
+
+def _parts(core: ArbiterCore) -> list[ArbiterCore]:
+    return list(getattr(core, "parts", [core]))
