@@ -33,6 +33,7 @@ LAYERS: dict[str, int] = {
     "arbiters.core": 5,
     "arbiters.steer": 5,
     "arbiters.node": 5,
+    "arbiters.joint": 5,
     "modes": 5,
     "bridge": 5,
     "gate": 5,

@@ -30,6 +30,7 @@ from damn.messages import (
     Codec,
     DriveCommand,
     EStop,
+    GridVotes,
     HeadState,
     Message,
     ModeEvent,
@@ -100,6 +101,13 @@ def spaces(draw: st.DrawFn, kind: str | None = None) -> SpaceSpec:
 def turn_votes(draw: st.DrawFn) -> TurnVotes:
     space = draw(spaces("curvature"))
     return TurnVotes(header=draw(headers), space=space, votes=draw(f32_bytes(unit32, space.n)))
+
+
+@st.composite
+def grid_votes(draw: st.DrawFn) -> GridVotes:
+    x, y = draw(spaces("curvature")), draw(spaces("speed"))
+    votes = draw(f32_bytes(unit32, x.n * y.n))
+    return GridVotes(header=draw(headers), x=x, y=y, votes=votes)
 
 
 @st.composite
@@ -176,6 +184,7 @@ reports = st.builds(
 STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
     "TurnVotes": turn_votes(),
     "SpeedVotes": speed_votes(),
+    "GridVotes": grid_votes(),
     "RegionVotes": st.builds(RegionVotes, header=headers, regions=st.lists(regions(), max_size=4)),
     "UtilityVotes": utility_votes(),
     "TurnCommand": st.builds(TurnCommand, source=texts, seq=i64, stamp_ns=i64, curvature=finite),
@@ -244,6 +253,12 @@ SQUARE = pack_f32([0, 0, 1, 0, 1, 1, 0, 1])
 
 SAMPLES: dict[str, Message] = {
     "TurnVotes": TurnVotes(header=HEADER, space=CURV, votes=VOTES5),
+    "GridVotes": GridVotes(
+        header=HEADER,
+        x=CURV,
+        y=SpaceSpec(kind="speed", lo=0.0, hi=2.0, n=2),
+        votes=pack_f32([-1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0]),
+    ),
     "SpeedVotes": SpeedVotes(
         header=HEADER,
         max_speed=1.5,

@@ -275,6 +275,9 @@ def _m(type_: str, **fields: Any) -> dict[str, Any]:
 # the value is a float, so that float32 scalars can be tested too).
 BUILT: dict[str, dict[str, Any]] = {
     "TurnVotes": _m("TurnVotes", header=HEADER, space=CURV5, votes=f32(-1, -0.5, 0, 0.5, 1)),
+    "GridVotes": _m(
+        "GridVotes", header=HEADER, x=CURV5, y=SPEED3, votes=f32(*(i / 15 for i in range(15)))
+    ),
     "SpeedVotes": _m(
         "SpeedVotes", header=HEADER, max_speed=1.5, space=SPEED3, votes=f32(1, 0.5, -1)
     ),

@@ -27,7 +27,7 @@ from damn.arbiters import (
     TurnCore,
     VoteStore,
 )
-from damn.behavior import Behavior, Input, Inputs, SpeedBehavior, TurnBehavior
+from damn.behavior import Behavior, GridBehavior, Input, Inputs, SpeedBehavior, TurnBehavior
 from damn.bus import Bus, Statistics
 from damn.clock import Clock, ManualClock, Rate, SimClock, SystemClock
 from damn.fusion import (
@@ -93,6 +93,7 @@ __all__ = [
     "GatePolicy",
     "GateState",
     "GatedBridge",
+    "GridBehavior",
     "GridSpace",
     "Input",
     "Inputs",

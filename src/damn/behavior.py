@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from damn.bus import Publisher, Subscription
 from damn.messages import (
+    GridVotes,
     Message,
     Pose2D,
     SpeedVotes,
@@ -328,3 +329,37 @@ class SpeedBehavior(Behavior[float | NDArray[np.float64]]):
                 raise ValueError(f"{self.name}.vote() returned max speed {value}")
             return SpeedVotes(header=header, max_speed=value)
         return SpeedVotes(header=header, space=self._spec, votes=self._clip(result, self.space))
+
+
+class GridBehavior(Behavior[NDArray[np.float64]]):
+    """A behavior that votes in [-1, +1] for every (curvature, speed) pair at once.
+
+    ``vote`` returns an array of shape ``self.space.shape`` = (curvature bins,
+    speed bins): ``votes[i, j]`` is for curvature ``self.space.x.values[i]``
+    (1/m) at speed ``self.space.y.values[j]`` (m/s). It goes out as GridVotes
+    to a joint arbiter (:mod:`damn.arbiters.joint`, default name ``drive``),
+    so a behavior can couple the two ("turn sharply only when slow").
+    """
+
+    default_arbiter = "drive"
+    vote_type = GridVotes
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        curvature_bins: int = 51,
+        max_curvature: float = 0.125,
+        speed_bins: int = 16,
+        max_speed: float = 1.5,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(name, **kwargs)
+        self.space = GridSpace(
+            curvature_space(curvature_bins, max_curvature), speed_space(speed_bins, max_speed)
+        )
+        self._axes = (space_spec(self.space.x), space_spec(self.space.y))
+
+    def build(self, header: VoteHeader, result: NDArray[np.float64]) -> Message:
+        x, y = self._axes
+        return GridVotes(header=header, x=x, y=y, votes=self._clip(result, self.space))

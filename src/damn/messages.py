@@ -218,6 +218,37 @@ class SpeedVotes(Message, frozen=True, kw_only=True):
             raise WireError("schema", "votes given without a space")
 
 
+MAX_GRID_OPTIONS = 1_000_000
+"""The most options (``x.n * y.n``) a GridVotes may have."""
+
+
+class GridVotes(Message, frozen=True, kw_only=True):
+    """Votes in [-1, +1] for every option of a 2-D command space ``x`` by ``y``.
+
+    ``votes`` holds ``x.n * y.n`` float32 values, row-major: the vote for the
+    option (``x`` value ``ix``, ``y`` value ``iy``) is at index ``ix * y.n + iy``
+    (e.g. curvature by speed, for an arbiter that chooses both jointly).
+    """
+
+    header: VoteHeader
+    x: SpaceSpec
+    y: SpaceSpec
+    votes: bytes
+
+    def check(self) -> None:
+        self.header.check()
+        self.x.check()
+        self.y.check()
+        n = self.x.n * self.y.n
+        if n > MAX_GRID_OPTIONS:
+            raise WireError("range", f"x.n * y.n must be <= {MAX_GRID_OPTIONS}, got {n}")
+        _unit_votes("votes", self.votes, n)
+
+    def array(self) -> NDArray[np.float64]:
+        """The votes as a float64 array of shape ``(x.n, y.n)``."""
+        return unpack_f32(self.votes).reshape(self.x.n, self.y.n)
+
+
 class Region(msgspec.Struct, frozen=True, kw_only=True):
     """A world-frame ground polygon (float32 x,y pairs, m) with a vote in [-1, +1]."""
 
@@ -524,6 +555,7 @@ class NodeStatus(Message, frozen=True, kw_only=True):
 AnyMessage = Union[  # noqa: UP007 - msgspec needs a runtime Union of the tagged types
     TurnVotes,
     SpeedVotes,
+    GridVotes,
     RegionVotes,
     UtilityVotes,
     TurnCommand,
