@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from damn import Input, Inputs, TurnBehavior, clearance_votes
-from damn.messages import RangeScan, VehicleState, unpack_f32
+from damn.messages import RangeScan, VehicleState
 
 #: Curvatures below this magnitude (1/m) are treated as straight lines (turn radius > 1000 km).
 _STRAIGHT: float = 1e-6
@@ -77,22 +77,9 @@ def scan_points(scan: RangeScan, state: VehicleState | None = None) -> NDArray[n
 
     In the scan's own (sensor = vehicle) frame, or -- when ``state`` is given and its pose is
     in the same frame as the scan's -- moved into the vehicle frame at ``state.pose``, so the
-    votes are for the pose the runtime stamps them with.
+    votes are for the pose the runtime stamps them with (:meth:`RangeScan.points`).
     """
-    ranges = unpack_f32(scan.ranges)
-    angles = scan.angle_min + scan.angle_increment * np.arange(ranges.size, dtype=np.float64)
-    hit = np.isfinite(ranges) & (ranges >= 0.0) & (ranges < scan.max_range)
-    rr = ranges[hit]
-    aa = angles[hit]
-    if state is not None and state.pose.frame == scan.pose.frame:
-        # Pose of the scan in the current vehicle frame: inverse(state) o scan.
-        sp, vp = scan.pose, state.pose
-        c, s = math.cos(vp.theta), math.sin(vp.theta)
-        dx, dy = sp.x - vp.x, sp.y - vp.y
-        tx, ty = c * dx + s * dy, -s * dx + c * dy
-        aa = aa + (sp.theta - vp.theta)
-        return np.stack((tx + rr * np.cos(aa), ty + rr * np.sin(aa)), axis=1)
-    return np.stack((rr * np.cos(aa), rr * np.sin(aa)), axis=1)
+    return scan.points(state.pose if state is not None else None)
 
 
 class AvoidObstacles(TurnBehavior):

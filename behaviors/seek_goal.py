@@ -15,15 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from damn import CommandSpace, Inputs, TurnBehavior, bump
+from damn.geometry import wrap_angle
 from damn.messages import Pose2D, VehicleState
 
 #: Default bump width as a fraction of the space's ``max_curvature`` (see ``width`` params).
 BUMP_WIDTH_FRACTION = 0.25
-
-
-def wrap_angle(a: float) -> float:
-    """``a`` (rad) wrapped to [-pi, pi]."""
-    return math.remainder(a, 2.0 * math.pi)
 
 
 def pursuit_curvature(pose: Pose2D, tx: float, ty: float, lookahead: float | None = None) -> float:

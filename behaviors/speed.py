@@ -16,6 +16,7 @@ import numpy as np
 
 from behaviors.seek_goal import goal_from, positive
 from damn import Input, Inputs, SpeedBehavior
+from damn.geometry import beam_angles, wrap_angles
 from damn.messages import RangeScan, VehicleState, unpack_f32
 
 
@@ -92,8 +93,7 @@ class SlowNearObstacles(SpeedBehavior):
     def nearest_ahead(self, scan: RangeScan) -> float:
         """Range (m) of the nearest return within the cone; ``inf`` when there is none."""
         r = unpack_f32(scan.ranges)
-        a = scan.angle_min + scan.angle_increment * np.arange(r.size, dtype=np.float64)
-        a = np.remainder(a + math.pi, 2.0 * math.pi) - math.pi
+        a = wrap_angles(beam_angles(scan.angle_min, scan.angle_increment, r.size))
         hit = (np.abs(a) <= self.cone) & np.isfinite(r) & (r < scan.max_range)
         if self.corridor is not None:
             hit &= np.abs(r * np.sin(a)) <= self.corridor

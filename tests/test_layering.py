@@ -15,6 +15,7 @@ LAYERS: dict[str, int] = {
     "spaces": 1,
     "fusion": 1,
     "figure3": 1,
+    "geometry": 1,
     "messages": 2,
     "topics": 2,
     "wiring": 2,

@@ -55,6 +55,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from damn.geometry import wrap_angle
 from damn.messages import Pose2D, VehicleState
 
 if TYPE_CHECKING:
@@ -81,11 +82,6 @@ MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
 MIN_SPEED_FOR_CURVATURE = 0.05
 EARTH_RADIUS_M = 6_378_137.0
-
-
-def wrap_angle(a: float) -> float:
-    """``a`` wrapped to (-pi, pi]."""
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 def setpoint(curvature: float, speed: float) -> tuple[float, float, float]:

@@ -29,6 +29,8 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+import damn.geometry as geometry
+
 SCHEMA_VERSION = 1
 """Major version of the wire schema. Bumped only by an incompatible change."""
 
@@ -440,6 +442,22 @@ class RangeScan(Message, frozen=True, kw_only=True):
         self.pose.check()
         _finite("scan", self.angle_min, self.angle_increment, self.max_range)
         _array("ranges", self.ranges)
+
+    def points(self, at: Pose2D | None = None) -> NDArray[np.float64]:
+        """Obstacle points (N, 2, m) of the beams with a return, in the vehicle frame:
+        the scan's own, or -- when ``at`` (a vehicle pose) is given in the scan pose's
+        frame -- the frame of a vehicle at ``at``."""
+        origin = None
+        if at is not None and at.frame == self.pose.frame:
+            p = self.pose
+            origin = geometry.relative_pose((p.x, p.y, p.theta), (at.x, at.y, at.theta))
+        return geometry.scan_points(
+            unpack_f32(self.ranges),
+            self.angle_min,
+            self.angle_increment,
+            self.max_range,
+            origin=origin,
+        )
 
 
 class SimStatus(Message, frozen=True, kw_only=True):

@@ -27,6 +27,8 @@ from typing import Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from damn.geometry import points_to_vehicle_frame
+
 __all__ = [
     "KNOWN_KINDS",
     "CommandSpace",
@@ -367,27 +369,6 @@ def clearance_votes(
         frac = (d - stop_distance) / (safe_distance - stop_distance)
     # frac in [0, 1] maps linearly onto [-1, +1]; outside is clipped; NaN -> -1 (blocked).
     return clip_votes(2.0 * frac - 1.0)
-
-
-def points_to_vehicle_frame(
-    points_xy: ArrayLike, pose_x: float, pose_y: float, pose_theta: float
-) -> NDArray[np.float64]:
-    """Transform world-frame points (Nx2, m) into the frame of a vehicle at a given pose.
-
-    The vehicle is at ``(pose_x, pose_y)`` (m) with heading ``pose_theta`` (rad,
-    counterclockwise from the world +x axis). In the result the vehicle is at the origin
-    heading along +x, with +y to its left -- the frame :func:`arc_collision_distances` expects.
-    Returns an (N, 2) float64 array; raises ValueError if the input is not (N, 2).
-    """
-    pts = np.asarray(points_xy, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
-    c = math.cos(pose_theta)
-    s = math.sin(pose_theta)
-    dx = pts[:, 0] - float(pose_x)
-    dy = pts[:, 1] - float(pose_y)
-    # Rotation by -theta: R(-theta) @ (dx, dy).
-    return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=1)
 
 
 def _arc_points(

@@ -9,10 +9,12 @@
 
 from __future__ import annotations
 
+from damn.geometry import angle_diff
+
 from .core import ArbiterCore, CoreConfig, Decision
 from .node import ArbiterNode, Kind
 from .steer import ArbiterConfig, CycleResult, DriveCore, SpeedCore, Strategy, TurnCore
-from .store import STORE_REASONS, Kept, Rules, Status, VoteStore, angle_diff
+from .store import STORE_REASONS, Kept, Rules, Status, VoteStore
 
 __all__ = [
     "STORE_REASONS",

@@ -31,12 +31,11 @@ from typing import Annotated, Any, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from damn.clock import NS
 from damn.messages import ArbiterReport, BehaviorEntry, Message, Pose2D
 from damn.topics import check_name
 
 from .store import Kept, Rules, Status, VoteStore
-
-NS = 1_000_000_000
 
 Weight = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 """A behavior weight: finite and >= 0 (NaN, inf and negative weights are refused on load)."""

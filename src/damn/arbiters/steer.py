@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from pydantic import Field
 
 import damn.fusion as fusion
+from damn.clock import NS
 from damn.messages import (
     ArbiterReport,
     BehaviorEntry,
@@ -42,7 +43,6 @@ from damn.spaces import CommandSpace, curvature_space, speed_space
 from .core import ArbiterCore, CoreConfig, Decision
 from .store import Kept, Status, VoteStore
 
-NS = 1_000_000_000
 Strategy = Literal["fusion", "priority", "average"]
 
 

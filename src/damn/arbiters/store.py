@@ -41,10 +41,10 @@ from typing import Any, Generic, Literal, TypeVar
 
 import msgspec
 
+from damn.clock import NS
+from damn.geometry import angle_diff
 from damn.messages import Codec, Message, Pose2D, WeightTable, WireError
 from damn.topics import check_name
-
-NS = 1_000_000_000
 
 V = TypeVar("V", bound=Message)
 
@@ -56,12 +56,6 @@ STORE_REASONS: tuple[StoreReason, ...] = ("key", "name", "departed", "swapped", 
 RESTART_JUMP_NS = NS
 """A vote more than this much older than the kept one of the same process is taken:
 the sender restarted (or its clock jumped back)."""
-
-
-def angle_diff(a: float, b: float) -> float:
-    """Smallest signed difference a - b, in (-pi, pi]."""
-    d = (a - b + math.pi) % (2 * math.pi) - math.pi
-    return d if d != -math.pi else math.pi
 
 
 class _PeekHeader(msgspec.Struct):

@@ -25,6 +25,7 @@ import math
 import time
 from typing import ClassVar
 
+from damn.clock import NS
 from damn.messages import (
     ClockTick,
     DriveCommand,
@@ -36,8 +37,6 @@ from damn.messages import (
 )
 from damn.node import Node
 from damn.sim.world import World, load_scenario
-
-NS = 1_000_000_000
 
 
 class SimNode(Node):

@@ -27,6 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from damn.geometry import beam_angles, scan_points
+
 __all__ = [
     "SCENARIO_KINDS",
     "CircleObstacle",
@@ -237,7 +239,7 @@ class SensorParams(BaseModel):
 
     def angles(self) -> FloatArray:
         """Beam angles in the vehicle frame (rad), shape ``(beams,)``."""
-        return self.angle_min + self.angle_increment * np.arange(self.beams, dtype=np.float64)
+        return beam_angles(self.angle_min, self.angle_increment, self.beams)
 
 
 class Pose(BaseModel):
@@ -642,17 +644,13 @@ class RangeScan:
 
     def angles(self) -> FloatArray:
         """Beam angles (rad, vehicle frame), shape ``(beams,)``."""
-        return self.angle_min + self.angle_increment * np.arange(self.ranges.size, dtype=np.float64)
+        return beam_angles(self.angle_min, self.angle_increment, self.ranges.size)
 
 
 def obstacle_points(scan: RangeScan) -> FloatArray:
     """Return the hit points of ``scan`` in the vehicle frame (x forward, y left, m),
     shape ``(N, 2)``, for beams with a return (``range < max_range``)."""
-    r = scan.ranges.astype(np.float64)
-    mask = r < scan.max_range
-    a = scan.angles()[mask]
-    rm = r[mask]
-    return np.stack((rm * np.cos(a), rm * np.sin(a)), axis=1)
+    return scan_points(scan.ranges, scan.angle_min, scan.angle_increment, scan.max_range)
 
 
 # =============================================================================== world
