@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from damn.deploy import load_deployment
+from damn.deploy.supervisor import Supervisor
 from damn.messages import VehicleState
-from damn.supervisor import Supervisor
 
 from .conftest import wait_for
 from .harness import Collector, free_udp_port, rover_log

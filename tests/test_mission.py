@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from damn.demo import build_demo_deployment
+from damn.deploy.supervisor import Supervisor
 from damn.messages import DriveCommand, EStop, SimStatus, encode
-from damn.supervisor import Supervisor
 
 from .harness import Collector
 

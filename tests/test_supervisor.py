@@ -207,7 +207,7 @@ async def test_swap_keeps_a_command_every_cycle_and_failed_swap_keeps_old(up: Up
 
 async def test_crashing_process_is_restarted_by_policy(tmp_path: Path) -> None:
     from damn.deploy import load_deployment
-    from damn.supervisor import Supervisor
+    from damn.deploy.supervisor import Supervisor
 
     path = deployment(
         tmp_path,
@@ -243,8 +243,8 @@ class Steer(TurnBehavior):
 
 async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path) -> None:
     from damn.deploy import load_deployment
-    from damn.reload import watch_and_swap
-    from damn.supervisor import Supervisor
+    from damn.deploy.reload import watch_and_swap
+    from damn.deploy.supervisor import Supervisor
 
     src_dir = tmp_path / "mine"
     src_dir.mkdir()
@@ -299,7 +299,7 @@ async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path)
 
 async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
     from damn.deploy import load_deployment
-    from damn.supervisor import Supervisor
+    from damn.deploy.supervisor import Supervisor
 
     sup = Supervisor(
         load_deployment(deployment(tmp_path)), log_dir=tmp_path / "logs", echo=None, root=tmp_path

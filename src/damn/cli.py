@@ -409,7 +409,7 @@ def up(
 ) -> None:
     """Start and supervise a deployment until Ctrl-C or `damn down`."""
     from damn.deploy import project_root
-    from damn.supervisor import Supervisor, write_run_file
+    from damn.deploy.supervisor import Supervisor, write_run_file
 
     dep = _load(deployment)
     if host not in dep.hosts:
@@ -435,7 +435,7 @@ def up(
             if status_every > 0:
                 tasks.append(asyncio.ensure_future(sup.print_status_every(status_every)))
             if reload:
-                from damn.reload import watch_and_swap
+                from damn.deploy.reload import watch_and_swap
 
                 tasks.append(asyncio.ensure_future(watch_and_swap(sup)))
             await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
@@ -452,7 +452,7 @@ def up(
 
 
 def _ctl(request: dict[str, Any], host: str = "localhost", timeout: float = 30.0) -> dict[str, Any]:
-    from damn.supervisor import control, read_run_file
+    from damn.deploy.supervisor import control, read_run_file
 
     st = _client_settings()
     info = read_run_file(G.ns)
@@ -481,7 +481,7 @@ def ps(
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
         return
-    from damn.supervisor import format_ps
+    from damn.deploy.supervisor import format_ps
 
     typer.echo(format_ps(rows))
 
@@ -575,7 +575,7 @@ def estop(
 
 def _client_settings() -> ZenohSettings:
     """Settings for a short-lived client: the local deployment's hub when one runs."""
-    from damn.supervisor import read_run_file
+    from damn.deploy.supervisor import read_run_file
 
     st = settings()
     info = read_run_file(G.ns)

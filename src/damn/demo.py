@@ -21,9 +21,9 @@ from typing import Any, TextIO
 import numpy as np
 
 from damn.deploy import Deployment, check_wiring, parse_deployment
+from damn.deploy.supervisor import Supervisor
 from damn.messages import ArbiterReport, SimStatus, unpack_f32
 from damn.sim.world import load_scenario
-from damn.supervisor import Supervisor
 
 
 def build_demo_deployment(

@@ -14,7 +14,7 @@ import asyncio
 import importlib.util
 from pathlib import Path
 
-from damn.supervisor import Supervisor
+from damn.deploy.supervisor import Supervisor
 
 
 def source_dir(entry: str, root: Path | None) -> Path | None:

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from damn.bus import Bus
-from damn.deploy import Deployment, ProcessSpec
+from damn.deploy.spec import Deployment, ProcessSpec
 from damn.messages import ArbiterReport, EStop, encode
 from damn.node import load_entry
 from damn.settings import ZenohSettings

@@ -1,0 +1,43 @@
+"""Deployments (layer 6): what runs where, checked before anything starts, and the
+supervisor that runs it.
+
+- :mod:`damn.deploy.spec` — the deployment file: schema (pydantic), ``[vars]``,
+  loading with errors that name the field.
+- :mod:`damn.deploy.check` — wiring checks from the nodes' declarations; ``validate``.
+- :mod:`damn.deploy.supervisor` — ``damn up``: the hub router, children, restarts,
+  control queries, e-stop memory.
+- :mod:`damn.deploy.reload` — ``damn up --reload``: swap a behavior when its file changes.
+"""
+
+from __future__ import annotations
+
+from .check import check_wiring, validate
+from .spec import (
+    MODE_MANAGER,
+    Deployment,
+    DeploymentError,
+    HostSpec,
+    HubSpec,
+    ProcessSpec,
+    add_project_paths,
+    load_deployment,
+    parse_deployment,
+    project_root,
+    substitute,
+)
+
+__all__ = [
+    "MODE_MANAGER",
+    "Deployment",
+    "DeploymentError",
+    "HostSpec",
+    "HubSpec",
+    "ProcessSpec",
+    "add_project_paths",
+    "check_wiring",
+    "load_deployment",
+    "parse_deployment",
+    "project_root",
+    "substitute",
+    "validate",
+]
