@@ -42,6 +42,8 @@ LAYERS: dict[str, int] = {
     "sim.world": 5,
     "sim.render": 5,
     "sim.node": 5,
+    "sim.scenario": 5,
+    "sim.generate": 5,
     "deploy": 6,
     "deploy.spec": 6,
     "deploy.check": 6,

@@ -9,7 +9,8 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from damn.sim.world import Scenario, _offset_polyline
+from damn.sim.generate import _offset_polyline
+from damn.sim.scenario import Scenario
 
 __all__ = ["render_trajectory_png"]
 
