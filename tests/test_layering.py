@@ -53,6 +53,11 @@ LAYERS: dict[str, int] = {
     "navbench": 6,
     "record": 6,
     "cli": 6,
+    "cli.__main__": 6,
+    "cli.common": 6,
+    "cli.mission": 6,
+    "cli.deploy": 6,
+    "cli.bus": 6,
     "__main__": 6,
     "__init__": 7,  # re-exports the public API of every layer
     "scenarios": 1,

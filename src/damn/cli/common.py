@@ -1,0 +1,136 @@
+"""What every ``damn`` command shares: the app, the connection options, the helpers.
+
+The Typer ``app`` and its callback (``--connect``, ``--listen``, ``--mode``,
+``--no-multicast``, ``--ns``), which fills the global settings ``G``; and the
+helpers the command modules use: ``fail`` (a clear error, no traceback),
+``settings`` and ``client_settings`` (which Zenoh settings to open),
+``run_async`` (uvloop, quiet on Ctrl-C) and ``parse_params`` (``--param`` /
+``--params``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+from collections.abc import Awaitable, Callable
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from damn.settings import ZenohSettings
+from damn.topics import Topics
+
+app = typer.Typer(
+    name="damn",
+    help="DAMN: behaviors vote, arbiters fuse, the vehicle drives.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+T = TypeVar("T")
+
+
+class _Globals:
+    settings: ZenohSettings | None = None
+    ns: str = "default"
+
+
+G = _Globals()
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print a clear error and exit (never a traceback for user mistakes)."""
+    typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)
+    raise typer.Exit(code)
+
+
+@app.callback()
+def _main(
+    connect: Annotated[
+        list[str] | None,
+        typer.Option("--connect", "-e", help="Endpoint to connect to (repeatable)."),
+    ] = None,
+    listen: Annotated[
+        list[str] | None, typer.Option("--listen", "-l", help="Endpoint to listen on (repeatable).")
+    ] = None,
+    mode: Annotated[str | None, typer.Option(help="Zenoh mode: peer, client or router.")] = None,
+    no_multicast: Annotated[
+        bool, typer.Option("--no-multicast", help="Turn multicast scouting off.")
+    ] = False,
+    ns: Annotated[
+        str | None, typer.Option("--ns", help="Namespace (default: DAMN_NS or 'default').")
+    ] = None,
+) -> None:
+    base = ZenohSettings.from_env()
+    update: dict[str, Any] = {}
+    if connect:
+        update["connect"] = connect
+    if listen:
+        update["listen"] = listen
+    if mode:
+        update["mode"] = mode
+    if no_multicast:
+        update["multicast_scouting"] = False
+    try:
+        G.settings = ZenohSettings.model_validate({**base.model_dump(), **update})
+        G.ns = ns or os.environ.get("DAMN_NS", "default")
+        Topics(G.ns)
+    except ValueError as e:
+        fail(str(e))
+
+
+def settings() -> ZenohSettings:
+    return G.settings if G.settings is not None else ZenohSettings.from_env()
+
+
+def client_settings() -> ZenohSettings:
+    """Settings for a short-lived client: the local deployment's hub when one runs."""
+    from damn.deploy.supervisor import read_run_file
+
+    st = settings()
+    info = read_run_file(G.ns)
+    if info is not None and info.get("hub") and not st.connect and not os.environ.get("DAMN_ZENOH"):
+        return ZenohSettings(multicast_scouting=False, connect=[info["hub"]])
+    return st
+
+
+def run_async(main: Callable[[], Awaitable[T]]) -> T:
+    """Run ``main`` on uvloop; Ctrl-C / SIGTERM end it quietly."""
+    import uvloop
+
+    async def wrapper() -> T:
+        loop = asyncio.get_running_loop()
+        task = asyncio.current_task()
+        assert task is not None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, task.cancel)
+        return await main()
+
+    try:
+        return uvloop.run(wrapper())
+    except (asyncio.CancelledError, KeyboardInterrupt):
+        raise typer.Exit(0) from None
+
+
+def parse_params(param: list[str] | None, params_json: str | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if params_json:
+        try:
+            loaded = json.loads(params_json)
+        except json.JSONDecodeError as e:
+            fail(f"--params is not JSON: {e}")
+        if not isinstance(loaded, dict):
+            fail("--params must be a JSON object")
+        out.update(loaded)
+    for item in param or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            fail(f"--param {item!r} must be KEY=VALUE")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out

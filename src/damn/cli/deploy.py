@@ -1,0 +1,282 @@
+"""The deployment commands: validate, supervise and steer a running deployment.
+
+``damn check`` (offline validation), ``damn up`` (start and supervise), the
+supervisor's controls (``down``, ``ps``, ``logs``, ``start``, ``stop``,
+``swap``), ``damn estop``, and the mode manager's sub-apps ``damn mode``
+(``show``, ``set``) and ``damn weights`` (``set``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from damn.cli.common import G, app, client_settings, fail, parse_params, run_async, settings
+from damn.topics import Topics
+
+
+def _load(path: Path) -> Any:
+    from damn.deploy import DeploymentError, validate
+
+    try:
+        return validate(path)
+    except DeploymentError as e:
+        fail(str(e))
+
+
+@app.command()
+def check(deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")]) -> None:
+    """Validate a deployment offline: schema, then wiring (arbiters, spaces, weights)."""
+    dep = _load(deployment)
+    hosts = sorted({p.host for p in dep.process})
+    typer.echo(
+        f"{deployment}: ok — {len(dep.process)} processes on {', '.join(hosts)}, "
+        f"namespace {dep.namespace!r}{', simulated time' if dep.sim_time else ''}"
+    )
+
+
+@app.command()
+def up(
+    deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")],
+    host: Annotated[str, typer.Option(help="Which host's processes to run here.")] = "localhost",
+    quiet: Annotated[bool, typer.Option(help="Do not stream process output.")] = False,
+    reload: Annotated[
+        bool, typer.Option(help="Hot-swap a behavior when its source file changes.")
+    ] = False,
+    logs: Annotated[Path | None, typer.Option(help="Log directory.")] = None,
+    status_every: Annotated[
+        float, typer.Option(help="Print the status table every N seconds (0: never).")
+    ] = 10.0,
+) -> None:
+    """Start and supervise a deployment until Ctrl-C or `damn down`."""
+    from damn.deploy import project_root
+    from damn.deploy.supervisor import Supervisor, write_run_file
+
+    dep = _load(deployment)
+    if host not in dep.hosts:
+        fail(f"--host {host!r} is not in the deployment's hosts ({sorted(dep.hosts)})")
+
+    async def main() -> None:
+        sup = Supervisor(
+            dep,
+            host=host,
+            log_dir=logs,
+            echo=None if quiet else sys.stdout,
+            root=project_root(deployment),
+        )
+        try:
+            await sup.start()
+            run_file = write_run_file(sup, str(deployment))
+            typer.echo(
+                f"damn up: {len(sup.children)} processes of {dep.name!r} on {host} "
+                f"(hub {sup.hub_endpoint or 'none'}); logs in {sup.log_dir}",
+                err=True,
+            )
+            tasks = [asyncio.ensure_future(sup.wait())]
+            if status_every > 0:
+                tasks.append(asyncio.ensure_future(sup.print_status_every(status_every)))
+            if reload:
+                from damn.deploy.reload import watch_and_swap
+
+                tasks.append(asyncio.ensure_future(watch_and_swap(sup)))
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in tasks:
+                t.cancel()
+        finally:
+            await sup.shutdown()
+            run_file_path = locals().get("run_file")
+            if run_file_path is not None:
+                run_file_path.unlink(missing_ok=True)
+            typer.echo("damn up: all processes stopped", err=True)
+
+    run_async(main)
+
+
+def _ctl(request: dict[str, Any], host: str = "localhost", timeout: float = 30.0) -> dict[str, Any]:
+    from damn.deploy.supervisor import control, read_run_file
+
+    st = client_settings()
+    info = read_run_file(G.ns)
+    if info is not None and not (settings().connect or os.environ.get("DAMN_ZENOH")):
+        host = info.get("host", host)
+
+    async def main() -> dict[str, Any]:
+        return await control(st, G.ns, host, request, timeout=timeout)
+
+    try:
+        result = run_async(main)
+    except LookupError as e:
+        fail(f"{e}; pass --ns NAME for another namespace")
+    if not result.get("ok"):
+        fail(str(result.get("error")) + ("\n" + result["log"] if result.get("log") else ""), code=1)
+    return result
+
+
+@app.command()
+def ps(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+) -> None:
+    """The processes of a running deployment: role, name, host, pid, uptime, restarts, vote age."""
+    rows = _ctl({"op": "ps"}, host)["rows"]
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    from damn.deploy.supervisor import format_ps
+
+    typer.echo(format_ps(rows))
+
+
+@app.command()
+def down(host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost") -> None:
+    """Stop a running deployment (every process, then the supervisor)."""
+    _ctl({"op": "down"}, host)
+    typer.echo("stopping")
+
+
+@app.command()
+def logs(
+    name: Annotated[str, typer.Argument(help="Process name.")],
+    lines: Annotated[int, typer.Option("--lines", "-n", help="How many lines.")] = 100,
+    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+) -> None:
+    """The last lines of one process's log."""
+    typer.echo(_ctl({"op": "logs", "name": name, "lines": lines}, host)["text"])
+
+
+@app.command()
+def start(
+    name: Annotated[str, typer.Argument(help="Process name (from the deployment).")],
+    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+) -> None:
+    """Start one process of the running deployment."""
+    r = _ctl({"op": "start", "name": name}, host)
+    typer.echo(f"started {name} (pid {r['pid']})")
+
+
+@app.command()
+def stop(
+    name: Annotated[str, typer.Argument(help="Process name.")],
+    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+) -> None:
+    """Stop one process of the running deployment (it stays stopped)."""
+    r = _ctl({"op": "stop", "name": name}, host)
+    typer.echo(f"stopped {name} (exit code {r['exit_code']})")
+
+
+@app.command()
+def swap(
+    name: Annotated[str, typer.Argument(help="Behavior to replace.")],
+    entry: Annotated[str | None, typer.Option(help="New module:Class or file.py:Class.")] = None,
+    params: Annotated[str | None, typer.Option(help="New parameters (JSON object).")] = None,
+    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+) -> None:
+    """Replace a running behavior atomically: the new one counts before the old one goes."""
+    req: dict[str, Any] = {"op": "swap", "name": name, "entry": entry}
+    if params is not None:
+        req["params"] = parse_params(None, params)
+    r = _ctl(req, host, timeout=40.0)
+    typer.echo(f"swapped {name}: now pid {r['pid']} ({r['entry']}), counted by {r['arbiter']!r}")
+
+
+@app.command()
+def estop(
+    release: Annotated[bool, typer.Option(help="Release a latched e-stop.")] = False,
+    reason: Annotated[str, typer.Option(help="Why (recorded in the message).")] = "",
+) -> None:
+    """Engage (latched in every bridge) or release the emergency stop."""
+    from damn.messages import EStop, encode
+    from damn.transport import open_zenoh
+
+    msg = EStop(
+        engaged=not release,
+        source=f"cli@{os.uname().nodename}",
+        stamp_ns=time.time_ns(),
+        reason=reason,
+    )
+    key = Topics(G.ns).estop
+
+    async def main() -> None:
+        transport = open_zenoh(client_settings())
+        try:
+            p = transport.publisher(key, kind="command")
+            for _ in range(10):  # e-stop is idempotent: repeat to survive a lossy link
+                p.put(encode(msg))
+                await asyncio.sleep(0.05)
+        finally:
+            transport.close()
+
+    run_async(main)
+    typer.echo(
+        "e-stop released"
+        if release
+        else "E-STOP ENGAGED (latched; release with `damn estop --release`)"
+    )
+
+
+mode_app = typer.Typer(
+    help="The mode manager: show or change the current mode.", no_args_is_help=True
+)
+weights_app = typer.Typer(
+    help="Operator weight overrides (the mode manager applies them).", no_args_is_help=True
+)
+app.add_typer(mode_app, name="mode")
+app.add_typer(weights_app, name="weights")
+
+
+def _modes_ctl(request: dict[str, Any]) -> dict[str, Any]:
+    async def main() -> list[tuple[str, bytes]]:
+        from damn.transport import open_zenoh
+
+        transport = open_zenoh(client_settings())
+        try:
+            for _ in range(10):
+                replies = await transport.query(
+                    f"{Topics(G.ns).prefix}/modes/ctl", json.dumps(request).encode(), timeout=5
+                )
+                if replies:
+                    return replies
+                await asyncio.sleep(0.2)
+            return []
+        finally:
+            transport.close()
+
+    replies = run_async(main)
+    if not replies:
+        fail(f"no mode manager answers in namespace {G.ns!r}")
+    result: dict[str, Any] = json.loads(replies[0][1])
+    if not result.get("ok"):
+        fail(str(result.get("error")), code=1)
+    return result
+
+
+@mode_app.command("show")
+def mode_show() -> None:
+    """Print the current mode and its weight tables."""
+    r = _modes_ctl({"op": "show"})
+    typer.echo(json.dumps({k: r[k] for k in ("mode", "version", "tables")}, indent=2))
+
+
+@mode_app.command("set")
+def mode_set(mode: Annotated[str, typer.Argument(help="Mode name.")]) -> None:
+    """Switch to MODE (arbiters apply its tables at their next cycle)."""
+    r = _modes_ctl({"op": "set_mode", "mode": mode})
+    typer.echo(f"mode {r['mode']} (version {r['version']})")
+
+
+@weights_app.command("set")
+def weights_set(
+    arbiter: Annotated[str, typer.Argument(help="Arbiter name, e.g. turn.")],
+    behavior: Annotated[str, typer.Argument(help="Behavior name.")],
+    value: Annotated[float, typer.Argument(help="Weight >= 0.")],
+) -> None:
+    """Override one behavior's weight in the current mode (exclusive groups are enforced)."""
+    r = _modes_ctl({"op": "set_weight", "arbiter": arbiter, "behavior": behavior, "value": value})
+    typer.echo(f"{arbiter}.{behavior} = {value:g} in mode {r['mode']} (version {r['version']})")

@@ -1,0 +1,165 @@
+"""The mission commands: run one node, reproduce Figure 3, fly the demo, benchmark.
+
+``damn run`` (one node as this process), ``damn figure3`` (the paper's command
+fusion figure), ``damn demo`` (the simulated mission over Zenoh) and the
+``damn bench`` sub-app (``damn bench nav``, imported only when it runs).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from damn.cli.common import G, app, fail, parse_params, run_async, settings
+
+
+@app.command()
+def run(
+    entry: Annotated[
+        str, typer.Argument(help="module:Class or path/file.py:Class of a damn Node.")
+    ],
+    name: Annotated[str, typer.Option("--name", "-n", help="Process name (unique per role).")],
+    param: Annotated[
+        list[str] | None, typer.Option("--param", "-p", help="KEY=VALUE (value parsed as JSON).")
+    ] = None,
+    params: Annotated[str | None, typer.Option(help="All parameters as one JSON object.")] = None,
+    sim_time: Annotated[
+        bool, typer.Option("--sim-time", help="Follow the simulator's clock topic.")
+    ] = False,
+) -> None:
+    """Run one node (behavior, arbiter, bridge, ...) as this process."""
+    from damn.node import make_node, run_node
+
+    values = parse_params(param, params)
+    values.setdefault("ns", G.ns)
+    try:
+        node = make_node(entry, name, values)
+    except ValueError as e:
+        fail(str(e))
+    code = run_node(node, settings(), sim_time=sim_time or None)
+    raise typer.Exit(code)
+
+
+@app.command()
+def figure3(
+    bins: Annotated[int, typer.Option(help="Number of curvature bins over +-0.125 1/m.")] = 51,
+    vote_width: Annotated[
+        float, typer.Option(help="Width (1/m) of each behavior's vote bump.")
+    ] = 0.055,
+    smoothing: Annotated[float, typer.Option(help="Gaussian smoothing sigma, in bins.")] = 1.0,
+    out: Annotated[Path | None, typer.Option(help="Write the four panels to this PNG.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Reproduce the paper's Figure 3 (command fusion), as numbers and a picture."""
+    from damn.figure3 import compute_figure3, format_figure3, render_figure3_png
+
+    try:
+        result = compute_figure3(bins=bins, vote_width=vote_width, smoothing=smoothing)
+    except ValueError as e:
+        fail(str(e))
+    if out is not None:
+        render_figure3_png(result, out)
+    if as_json:
+        d = result.as_dict()
+        if out is not None:
+            d["png"] = str(out)
+        typer.echo(json.dumps(d))
+    else:
+        typer.echo(format_figure3(result))
+        if out is not None:
+            typer.echo(f"wrote {out}")
+
+
+@app.command()
+def demo(
+    scenario: Annotated[
+        str, typer.Option(help="Scenario name, TOML file, or gen:KIND:SEED.")
+    ] = "default",
+    seed: Annotated[int, typer.Option(help="Random seed (sensor noise).")] = 0,
+    speedup: Annotated[float, typer.Option(help="Simulated seconds per wall second.")] = 4.0,
+    strategy: Annotated[
+        str | None, typer.Option(help="Turn arbitration: fusion, priority or average.")
+    ] = None,
+    headless: Annotated[bool, typer.Option(help="No live progress lines.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/demo"),
+    deployment: Annotated[Path, typer.Option(help="Deployment template.")] = Path(
+        "deployments/demo.toml"
+    ),
+    show_logs: Annotated[bool, typer.Option(help="Stream every process's output.")] = False,
+) -> None:
+    """The simulated mission: simulator, behaviors, arbiters and bridge as processes over Zenoh."""
+    from damn.demo import run_demo
+    from damn.deploy import DeploymentError
+    from damn.sim.world import ScenarioError
+
+    if not deployment.exists():
+        fail(
+            f"{deployment} not found: run `damn demo` from the project's root (or pass --deployment)"
+        )
+    if strategy is not None and strategy not in ("fusion", "priority", "average"):
+        fail(f"--strategy must be fusion, priority or average, got {strategy!r}")
+
+    async def main() -> dict[str, Any]:
+        return await run_demo(
+            deployment,
+            scenario=scenario,
+            seed=seed,
+            speedup=speedup,
+            strategy=strategy,
+            out_dir=out,
+            echo_logs=show_logs,
+            out=None if (headless or as_json) else sys.stdout,
+        )
+
+    try:
+        summary = run_async(main)
+    except (DeploymentError, ScenarioError, ValueError) as e:
+        fail(str(e))
+    if as_json:
+        typer.echo(json.dumps(summary))
+        return
+    ok = summary["reached_goal"] and summary["collisions"] == 0
+    typer.secho(
+        f"\n{'MISSION COMPLETE' if ok else 'MISSION NOT COMPLETED'}: {summary['reason']}",
+        fg=typer.colors.GREEN if ok else typer.colors.RED,
+        bold=True,
+    )
+    for k in (
+        "duration_s",
+        "collisions",
+        "min_clearance_m",
+        "path_length_m",
+        "path_ratio",
+        "sign_flips",
+    ):
+        typer.echo(f"  {k:<18} {summary[k]}")
+    typer.echo(f"  trajectory         {summary['trajectory_png']}")
+    if "votes_png" in summary:
+        typer.echo(f"  votes              {summary['votes_png']}")
+    typer.echo(f"  summary            {summary['summary_json']}")
+
+
+bench_app = typer.Typer(help="Benchmarks (figures in docs/).", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("nav")
+def bench_nav(
+    quick: Annotated[bool, typer.Option(help="A few scenarios only.")] = False,
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/bench-nav"),
+    deployment: Annotated[Path, typer.Option(help="Mission template.")] = Path(
+        "deployments/demo.toml"
+    ),
+) -> None:
+    """Navigation benchmark: fusion vs priority vs averaging over seeded scenarios."""
+    from damn.navbench import bench_nav as run
+
+    if not deployment.exists():
+        fail(f"{deployment} not found: run from the project's root (or pass --deployment)")
+    path = run(out, quick=quick, deployment=deployment)
+    typer.echo(f"wrote {path}")
