@@ -3,66 +3,52 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import damn
 
 SRC = Path(damn.__file__).resolve().parent
 
-# Layer of every module (package-relative dotted name). A module may import
-# modules of its own layer or below, never above.
+# Layer of every top-level module or package (package-relative name); a package's
+# submodules share its layer. A module may import modules of its own layer or below,
+# never above. damn/__init__.py's docstring lists the same table.
 LAYERS: dict[str, int] = {
     "spaces": 1,
     "fusion": 1,
-    "figure3": 1,
     "geometry": 1,
+    "figure3": 1,
+    "version": 1,
+    "scenarios": 1,
     "messages": 2,
     "topics": 2,
     "wiring": 2,
     "settings": 3,
     "transport": 3,
-    "transport.base": 3,
-    "transport.memory": 3,
-    "transport.zenoh_session": 3,
     "clock": 4,
     "bus": 4,
     "node": 4,
     "behavior": 5,
-    "arbiter": 5,
     "arbiters": 5,
-    "arbiters.store": 5,
-    "arbiters.core": 5,
-    "arbiters.steer": 5,
-    "arbiters.node": 5,
-    "arbiters.joint": 5,
+    "arbiter": 5,
     "modes": 5,
-    "bridge": 5,
     "gate": 5,
+    "bridge": 5,
     "sim": 5,
-    "sim.world": 5,
-    "sim.render": 5,
-    "sim.node": 5,
-    "sim.scenario": 5,
-    "sim.generate": 5,
     "deploy": 6,
-    "deploy.spec": 6,
-    "deploy.check": 6,
-    "deploy.supervisor": 6,
-    "deploy.reload": 6,
     "demo": 6,
-    "navbench": 6,
     "record": 6,
+    "testing": 6,
     "cli": 6,
-    "cli.__main__": 6,
-    "cli.common": 6,
-    "cli.mission": 6,
-    "cli.deploy": 6,
-    "cli.bus": 6,
     "__main__": 6,
     "__init__": 7,  # re-exports the public API of every layer
-    "scenarios": 1,
-    "version": 1,
 }
+
+
+def layer_of(dotted: str) -> int:
+    """The layer of a package-relative module name (a submodule: its package's)."""
+    top = dotted.split(".", 1)[0] or "__init__"
+    return LAYERS[top]
 
 
 def modules() -> dict[str, Path]:
@@ -87,10 +73,20 @@ def imported(path: Path) -> set[str]:
 
 
 def test_every_module_has_a_layer() -> None:
-    missing = sorted(set(modules()) - set(LAYERS))
+    missing = sorted({m.split(".", 1)[0] for m in modules()} - set(LAYERS))
     assert missing == [], (
         f"add these modules to LAYERS (and to damn/__init__.py's docstring): {missing}"
     )
+
+
+def test_the_package_docstring_lists_the_same_layers() -> None:
+    doc = damn.__doc__ or ""
+    listed: dict[str, int] = {}
+    for n, names in re.findall(r"^(\d)\. (.+?) —", doc, flags=re.M):
+        for name in re.findall(r"``([a-z_0-9]+)``", names):
+            listed[name] = int(n)
+    expected = {k: v for k, v in LAYERS.items() if k not in ("__init__", "__main__")}
+    assert listed == expected
 
 
 def test_no_module_imports_from_a_higher_layer() -> None:
@@ -100,11 +96,9 @@ def test_no_module_imports_from_a_higher_layer() -> None:
             if not target.startswith("damn.") and target != "damn":
                 continue
             dotted = target.removeprefix("damn").lstrip(".") or "__init__"
-            while dotted not in LAYERS and "." in dotted:
-                dotted = dotted.rsplit(".", 1)[0]
-            if LAYERS.get(dotted, 0) > LAYERS[name]:
+            if layer_of(dotted) > layer_of(name):
                 problems.append(
-                    f"{name} (layer {LAYERS[name]}) imports {target} (layer {LAYERS[dotted]})"
+                    f"{name} (layer {layer_of(name)}) imports {target} (layer {layer_of(dotted)})"
                 )
     assert problems == []
 

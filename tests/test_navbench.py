@@ -7,8 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-from damn.navbench import default_scenarios, run_lockstep, run_suite
+from benchmarks.navbench import default_scenarios, run_lockstep, run_suite
 
 ROOT = Path(__file__).resolve().parent.parent
 DEMO = ROOT / "deployments" / "demo.toml"

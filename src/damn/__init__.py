@@ -4,13 +4,19 @@ Layers, bottom to top; a module imports only from layers below it
 (``tests/test_layering.py`` checks this, and ruff keeps ``zenoh`` inside
 ``damn.transport.zenoh_session``):
 
-1. ``spaces``, ``fusion`` — pure numpy command spaces and fusion math.
-2. ``messages``, ``topics`` — msgspec wire types and the key-expression scheme.
-3. ``transport``, ``settings`` — bytes on keys: Zenoh, and in-memory for tests.
+1. ``spaces``, ``fusion``, ``geometry``, ``figure3``, ``version``, ``scenarios`` — pure
+   numpy: command spaces, fusion math, plane geometry; the bundled scenario files.
+2. ``messages``, ``topics``, ``wiring`` — msgspec wire types, the key-expression scheme,
+   declared ports.
+3. ``settings``, ``transport`` — Zenoh settings; bytes on keys: Zenoh, and in-memory.
 4. ``clock``, ``bus``, ``node`` — typed pub/sub, the node runtime.
-5. ``behavior``, ``arbiter``, ``sim`` — user components.
-6. ``cli``, ``figure3`` — the ``damn`` command and its demos.
+5. ``behavior``, ``arbiters``, ``arbiter``, ``modes``, ``gate``, ``bridge``, ``sim`` — the
+   components: behaviors, arbiter cores and their node, the mode manager, the safety gate
+   and the vehicle bridge, the simulator.
+6. ``deploy``, ``demo``, ``record``, ``testing``, ``cli`` — deployments and their
+   supervisor, the demo, recordings, test helpers, the ``damn`` command.
 
+A package's submodules share its layer (``arbiters.store`` is layer 5).
 Only the names below are the public API; everything else may change.
 """
 

@@ -26,7 +26,7 @@ import os
 import signal
 import socket
 import sys
-from collections.abc import Awaitable, Callable, Coroutine
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -82,6 +82,11 @@ class Node:
         if self._clock is None:
             raise RuntimeError(f"{self.name}: clock not available before setup()")
         return self._clock
+
+    @property
+    def failure(self) -> BaseException | None:
+        """The exception that ended one of this node's tasks, if any (it ends the node)."""
+        return self._failure
 
     def spawn(
         self, coro: Coroutine[Any, Any, Any], *, name: str | None = None
@@ -150,12 +155,18 @@ class Node:
         """Called once on shutdown, before the session closes."""
 
 
-async def serve(node: Node, transport: Transport, *, clock: Clock | None = None) -> None:
-    """Run ``node`` on ``transport`` until ``run`` returns or the task is cancelled.
+@contextlib.asynccontextmanager
+async def open_node(
+    node: Node, transport: Transport, *, clock: Clock | None = None
+) -> AsyncIterator[Node]:
+    """Bring ``node`` up on ``transport`` and yield it; take it down on exit.
 
-    Declares the liveliness token and the status queryable, follows the
-    simulated clock when ``clock`` is a :class:`SimClock`, calls the hooks,
-    and always undeclares what it declared. The transport is not closed here.
+    Gives the node its bus and clock (following the simulated clock when
+    ``clock`` is a :class:`SimClock`), declares its status queryable and its
+    liveliness token, and calls ``setup``; on exit cancels its tasks, calls
+    ``teardown`` and undeclares what it declared. The node's ``run`` is not
+    called: :func:`serve` does that, and :class:`damn.testing.Lockstep` calls
+    the node's cycle methods itself. The transport is not closed here.
     """
     node._bus = Bus(transport, node.stats)
     node._clock = clock if clock is not None else SystemClock()
@@ -192,20 +203,7 @@ async def serve(node: Node, transport: Transport, *, clock: Clock | None = None)
             os.getpid(),
             ", simulated time" if isinstance(node._clock, SimClock) else "",
         )
-        main = asyncio.ensure_future(node.run())
-        failed = asyncio.ensure_future(node._failed.wait())
-        try:
-            await asyncio.wait({main, failed}, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            failed.cancel()
-            if not main.done():
-                main.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await main
-        if main.done() and not main.cancelled():
-            main.result()  # re-raise run()'s exception
-        if node._failure is not None:
-            raise node._failure
+        yield node
     finally:
         for task in list(node._tasks):
             task.cancel()
@@ -221,6 +219,29 @@ async def serve(node: Node, transport: Transport, *, clock: Clock | None = None)
                 node.log.info("%s %r stopped", node.role, node.name)
             if clock_sub is not None:
                 clock_sub.close()
+
+
+async def serve(node: Node, transport: Transport, *, clock: Clock | None = None) -> None:
+    """Run ``node`` on ``transport`` until ``run`` returns or the task is cancelled.
+
+    :func:`open_node`, then the node's ``run``; a failure of ``run`` or of a
+    task the node spawned ends it and is re-raised. The transport is not closed here.
+    """
+    async with open_node(node, transport, clock=clock):
+        main = asyncio.ensure_future(node.run())
+        failed = asyncio.ensure_future(node._failed.wait())
+        try:
+            await asyncio.wait({main, failed}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            failed.cancel()
+            if not main.done():
+                main.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await main
+        if main.done() and not main.cancelled():
+            main.result()  # re-raise run()'s exception
+        if node._failure is not None:
+            raise node._failure
 
 
 def configure_logging() -> None:

@@ -157,9 +157,16 @@ def bench_nav(
     ),
 ) -> None:
     """Navigation benchmark: fusion vs priority vs averaging over seeded scenarios."""
-    from damn.navbench import bench_nav as run
+    import importlib
+
+    from damn.deploy import add_project_paths
 
     if not deployment.exists():
         fail(f"{deployment} not found: run from the project's root (or pass --deployment)")
-    path = run(out, quick=quick, deployment=deployment)
+    add_project_paths(deployment)
+    try:  # the benchmark lives with the project (benchmarks/navbench.py), not in the library
+        navbench = importlib.import_module("benchmarks.navbench")
+    except ImportError as e:
+        fail(f"the navigation benchmark is the project's benchmarks/navbench.py: {e}")
+    path = navbench.bench_nav(out, quick=quick, deployment=deployment)
     typer.echo(f"wrote {path}")

@@ -35,6 +35,17 @@ class MemoryNetwork:
     watchers: list[tuple[str, Inbox]] = field(default_factory=list)
     queryables: list[tuple[str, QueryHandler, MemoryTransport]] = field(default_factory=list)
     _next_token: int = 0
+    _routes: dict[str, list[_MemSub]] = field(default_factory=dict)  # key -> matching subs
+
+    def route(self, key: str) -> list[_MemSub]:
+        """The subscriptions matching concrete ``key`` (cached until subscriptions change)."""
+        subs = self._routes.get(key)
+        if subs is None:
+            subs = self._routes[key] = [s for s in self.subs if keyexpr_matches(s.keyexpr, key)]
+        return subs
+
+    def subs_changed(self) -> None:
+        self._routes.clear()
 
     def _token_event(self, key: str, alive: bool) -> None:
         for pattern, inbox in list(self.watchers):
@@ -52,6 +63,7 @@ class _MemSub:
         self.inbox.close()
         if self in self.owner.network.subs:
             self.owner.network.subs.remove(self)
+            self.owner.network.subs_changed()
 
 
 @dataclass
@@ -62,9 +74,8 @@ class _MemPub:
     def put(self, payload: bytes) -> None:
         self.owner._check()
         data = bytes(payload)
-        for sub in list(self.owner.network.subs):
-            if keyexpr_matches(sub.keyexpr, self.key):
-                sub.inbox._loop.call_soon(sub.inbox.push, self.key, data)
+        for sub in self.owner.network.route(self.key):
+            sub.inbox._loop.call_soon(sub.inbox.push, self.key, data)
 
     def close(self) -> None:
         pass
@@ -116,6 +127,7 @@ class MemoryTransport:
         self._check()
         sub = _MemSub(keyexpr, Inbox(self._loop, delivery, capacity), self)
         self.network.subs.append(sub)
+        self.network.subs_changed()
         self._owned.append(sub)
         return sub
 

@@ -14,13 +14,13 @@ process on one simulated clock instead:
   and its :class:`~damn.arbiter.TurnCore` / :class:`~damn.arbiter.SpeedCore`) and the
   behaviors (their ``vote``, called by the runtime's own ``step``, which stamps the
   :class:`~damn.messages.VoteHeader`);
-- the processes talk through :class:`LocalBus`, a synchronous stand-in for
-  :class:`damn.bus.Bus` (same keys, same delivery modes, every message checked as a
-  decode would check it), and share one :class:`~damn.clock.ManualClock`; each node's
-  own ``setup`` declares its publishers and subscriptions on it, and the lockstep loop
-  then calls what the node's rate loops would call (``VehicleBridge.cycle``,
-  ``Behavior.step``, ``ArbiterNode.cycle``; the bridge's ``submit`` for each
-  drive command) and steps the simulator as ``SimNode.run`` does;
+- the nodes run on :class:`damn.testing.Lockstep`: each on its own in-memory session
+  (the same encoded messages on the same keys as the processes, decoded and checked by
+  the same code), all on one :class:`~damn.clock.ManualClock`; each node's own
+  ``setup`` runs and its reader tasks keep running, and the lockstep loop calls what
+  the node's rate loops would call (``VehicleBridge.cycle``, ``Behavior.step``,
+  ``ArbiterNode.cycle``) and steps the simulator as ``SimNode.run`` does, letting every
+  message be delivered after each call;
 - the run is scored by :func:`damn.demo.summarize` from the simulator's
   :class:`~damn.messages.SimStatus` messages, as the demo's monitor scores it.
 
@@ -34,7 +34,7 @@ a given scenario and seed. Mode managers and other process kinds are not support
 
 :func:`run_suite` runs a list of scenarios under several arbitration strategies and
 writes ``results.json``, a Markdown table and PNG plots; :func:`bench_nav` is what
-``damn bench nav`` calls.
+``damn bench nav`` (and ``python -m benchmarks.navbench``) calls.
 """
 
 from __future__ import annotations
@@ -44,30 +44,27 @@ import json
 import math
 import sys
 import time
-from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
-from damn.arbiter import ArbiterNode
+from damn.arbiters import ArbiterNode
 from damn.behavior import Behavior
 from damn.bridge import VehicleBridge
-from damn.bus import Bus, Statistics
 from damn.clock import NS, ManualClock
 from damn.demo import MissionMonitor, build_demo_deployment, summarize
 from damn.deploy import Deployment, ProcessSpec, add_project_paths
-from damn.messages import ArbiterReport, Message, SimStatus, WireError, encode
+from damn.messages import ArbiterReport, SimStatus
 from damn.node import Node, make_node
 from damn.sim.node import SimNode
 from damn.sim.world import SCENARIO_KINDS, Scenario, load_scenario
-from damn.topics import keyexpr_matches
+from damn.testing import Lockstep
 
 __all__ = [
     "STRATEGIES",
-    "LocalBus",
     "RunConfig",
     "bench_nav",
     "default_scenarios",
@@ -82,211 +79,7 @@ STRATEGIES: tuple[str, ...] = ("fusion", "priority", "average")
 EPOCH_NS = 1_700_000_000 * NS
 
 
-# =============================================================================== in-process bus
-
-
-class _Sub:
-    """A subscription of :class:`LocalBus`: ``drain`` like :class:`damn.bus.Subscription`."""
-
-    def __init__(self, keyexpr: str, type_: Any, delivery: str, capacity: int) -> None:
-        self.keyexpr = keyexpr
-        self.type = type_
-        self.delivery = delivery
-        self.capacity = capacity
-        self._fifo: deque[tuple[str, Any]] = deque()
-        self._latest: dict[str, Any] = {}
-        self.dropped = 0
-        self.closed = False
-
-    def push(self, key: str, msg: Any) -> None:
-        if self.closed:
-            return
-        if self.delivery == "latest":
-            if key in self._latest:
-                self.dropped += 1
-                del self._latest[key]
-            self._latest[key] = msg
-            return
-        if len(self._fifo) >= self.capacity:
-            self._fifo.popleft()
-            self.dropped += 1
-        self._fifo.append((key, msg))
-
-    async def recv(self) -> tuple[str, Any]:
-        """The next message; nothing arrives while a node's ``setup`` runs, so a reader
-        task started there waits until it is cancelled."""
-        while True:
-            pending = self.drain()
-            if pending:
-                for key, msg in pending[1:]:
-                    self.push(key, msg)
-                return pending[0]
-            await asyncio.get_running_loop().create_future()
-
-    def drain(self) -> list[tuple[str, Any]]:
-        if self.delivery == "latest":
-            out = list(self._latest.items())
-            self._latest.clear()
-            return out
-        out = list(self._fifo)
-        self._fifo.clear()
-        return out
-
-    def drain_raw(self) -> list[tuple[str, bytes]]:
-        """Like :meth:`damn.bus.Subscription.drain_raw`: every pending message, encoded
-        again (the arbiter's vote store decodes and checks as on the real bus)."""
-        return [(key, encode(msg)) for key, msg in self.drain()]
-
-    def drain_newest(self, ident: Any) -> list[tuple[str, Any]]:
-        """Like :meth:`damn.bus.Subscription.drain_newest`; messages here are already
-        decoded, so the newest per (key, sending instance) is kept."""
-        newest: dict[tuple[str, str], Any] = {}
-        for key, msg in self.drain():
-            tag = (key, msg.header.instance)
-            newest.pop(tag, None)
-            newest[tag] = msg
-        return [(key, msg) for (key, _), msg in newest.items()]
-
-    def close(self) -> None:
-        self.closed = True
-
-
-class _Pub:
-    """A publisher of :class:`LocalBus`."""
-
-    def __init__(self, bus: LocalBus, key: str, type_: Any) -> None:
-        self.key = key
-        self.type = type_
-        self._bus = bus
-
-    def publish(self, msg: Message) -> None:
-        self._bus.deliver(self.key, msg)
-
-    def close(self) -> None:
-        pass
-
-
-class _Never:
-    """A liveliness watch on which nothing ever happens (no process comes or goes)."""
-
-    async def recv(self) -> Any:
-        await asyncio.get_running_loop().create_future()
-
-    def recv_nowait(self) -> None:
-        return None
-
-    def close(self) -> None:
-        pass
-
-
-class _LocalTransport:
-    """The transport calls nodes make in ``setup`` besides pub/sub: a liveliness watch."""
-
-    def watch_liveliness(self, keyexpr: str) -> _Never:
-        return _Never()
-
-
-class LocalBus:
-    """A synchronous in-process stand-in for :class:`damn.bus.Bus`.
-
-    ``publish`` delivers at once to every subscription whose key expression matches
-    (``fifo`` or ``latest`` per key, bounded like the real inboxes). A message is
-    ``check()``-ed first, as decoding checks it on the real bus, and one that fails is
-    dropped and counted in :attr:`bad`; a subscriber of another type does not get it.
-    Its ``transport`` answers the few other calls nodes make in ``setup`` (a liveliness
-    watch on which nothing happens, queries nobody answers).
-    """
-
-    def __init__(self) -> None:
-        self.transport = _LocalTransport()
-        self.stats = Statistics()
-        self.subs: list[_Sub] = []
-        self.published = 0
-        self.bad: dict[str, int] = {}
-
-    async def query(self, selector: str, type_: Any, *, timeout: float = 1.0) -> list[Any]:
-        """Like :meth:`damn.bus.Bus.query`: no mode manager, no supervisor here, so
-        nobody answers (configured weights, no latched e-stop)."""
-        return []
-
-    def subscribe(
-        self, keyexpr: str, type_: Any, *, delivery: str = "fifo", capacity: int = 1024
-    ) -> _Sub:
-        sub = _Sub(keyexpr, type_, delivery, capacity)
-        self.subs.append(sub)
-        return sub
-
-    def publisher(self, key: str, type_: Any, *, kind: str = "data") -> _Pub:
-        if "*" in key:
-            raise ValueError(f"publisher key must be concrete, got {key!r}")
-        return _Pub(self, key, type_)
-
-    def deliver(self, key: str, msg: Message) -> None:
-        self.published += 1
-        try:
-            msg.check()
-        except WireError as e:
-            self.bad[e.reason] = self.bad.get(e.reason, 0) + 1
-            return
-        for sub in self.subs:
-            if sub.closed or not keyexpr_matches(sub.keyexpr, key):
-                continue
-            if isinstance(sub.type, type) and not isinstance(msg, sub.type):
-                continue
-            sub.push(key, msg)
-
-    def as_bus(self) -> Bus:
-        """This object where a node expects its :class:`damn.bus.Bus` (duck-typed)."""
-        return cast(Bus, self)
-
-
-def _setup(nodes: Sequence[Node]) -> None:
-    """Run each node's own ``setup`` (on a :class:`LocalBus`), then cancel the tasks it
-    spawned: reader loops (a bridge's drive and e-stop readers, an arbiter's liveliness
-    watch) that the lockstep loop replaces by calling the node directly."""
-
-    async def go() -> None:
-        for node in nodes:
-            await node.setup()
-            tasks = list(node._tasks)
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            if node._failure is not None:
-                raise node._failure
-
-    asyncio.run(go())
-
-
 # =============================================================================== nodes
-
-
-@dataclass
-class _Periodic:
-    """A node's rate loop on the shared clock: tick k due at ``start + k * period``
-    (skipping missed ticks, like :class:`damn.clock.Rate`)."""
-
-    period_ns: int
-    next_ns: int
-
-    def due(self, now_ns: int) -> bool:
-        if now_ns < self.next_ns:
-            return False
-        self.next_ns += self.period_ns
-        if now_ns >= self.next_ns:  # fell behind by a whole period: skip, do not burst
-            missed = (now_ns - self.next_ns) // self.period_ns + 1
-            self.next_ns += missed * self.period_ns
-        return True
-
-
-def _periodic(hz: float, start_ns: int) -> _Periodic:
-    return _Periodic(period_ns=int(NS / hz), next_ns=start_ns)
-
-
-def _attach(node: Node, bus: LocalBus, clock: ManualClock) -> None:
-    node._bus = bus.as_bus()
-    node._clock = clock
-    node.started_ns = clock.now_ns()
 
 
 def _with_interpolate(params: dict[str, Any], interpolate: bool) -> dict[str, Any]:
@@ -334,8 +127,8 @@ def _nodes(
             )
     if sim is None or bridge is None or arbiter is None:
         raise ValueError(f"{dep.name}: needs a simulator, a vehicle bridge and an arbiter")
-    if arbiter.kind != "drive":
-        raise ValueError(f"arbiter {arbiter.name!r} must be kind 'drive' (it feeds the bridge)")
+    if not any(p.key == arbiter.topics.cmd("drive") for p in arbiter.wiring().publishes):
+        raise ValueError(f"arbiter {arbiter.name!r} must publish cmd/drive (it feeds the bridge)")
     if arbiter.on_arrival:
         raise ValueError(f"arbiter {arbiter.name!r}: on_arrival cycling is not modelled")
     return sim, bridge, arbiter, behaviors
@@ -427,9 +220,16 @@ def run_lockstep(
     wall0 = time.monotonic()
     dep = build_demo_deployment(path, scenario=scenario, seed=seed, speedup=1.0, strategy=strategy)
     sim, bridge, arbiter, behaviors = _nodes(dep, interpolate, dt, disable, params)
-    bus = LocalBus()
-    clock = ManualClock(EPOCH_NS)
-    monitor = _run(sim, bridge, arbiter, behaviors, bus, clock, limit, phase_seed)
+
+    async def go() -> tuple[_Outcome, int]:
+        async with Lockstep(ManualClock(EPOCH_NS)) as ls:
+            outcome = await _run(sim, bridge, arbiter, behaviors, ls, limit, phase_seed)
+            bad = sum(sum(n.stats.decode_errors.values()) for n in ls.nodes)
+            return outcome, bad
+
+    # The lockstep runner needs asyncio's own loop (it watches its ready queue).
+    with asyncio.Runner(loop_factory=asyncio.SelectorEventLoop) as runner:
+        monitor, bad_messages = runner.run(go())
     reason = monitor.reason
     summary = summarize(monitor.monitor, reason, scenario, time.monotonic() - wall0)
     statuses = monitor.monitor.log.statuses
@@ -446,7 +246,7 @@ def run_lockstep(
         runner="lockstep",
         sim_time_s=round(sim.world.t, 3),
         watchdog_stops=bridge.counters.stops_by_watchdog,
-        bad_messages=sum(bus.bad.values()),
+        bad_messages=bad_messages,
         trajectory=[[round(s.pose.x, 3), round(s.pose.y, 3)] for s in monitor.monitor.log.statuses],
     )
     return summary
@@ -478,55 +278,44 @@ class _Outcome:
     reason: str
 
 
-def _run(
+async def _run(
     sim: SimNode,
     bridge: VehicleBridge,
     arbiter: ArbiterNode,
     behaviors: list[Behavior[Any]],
-    bus: LocalBus,
-    clock: ManualClock,
+    ls: Lockstep,
     limit_s: float,
     phase_seed: int | None = None,
 ) -> _Outcome:
-    # --- every node's own setup, on the local bus and the shared clock
-    nodes: list[Node] = [sim, bridge, arbiter, *behaviors]
-    for node in nodes:
-        _attach(node, bus, clock)
-    _setup(nodes)
+    # --- every node brought up on the lockstep runner: its own session and setup
+    for node in (sim, bridge, arbiter, *behaviors):
+        await ls.add(node)
     sim.epoch_ns = EPOCH_NS  # deterministic stamps (the process takes the wall clock)
-    drive_sub: Any = cast(Any, bridge)._drive  # what the bridge's reader task drains
     t = sim.topics
+    bus = ls.bus()
     status_sub = bus.subscribe(t.sim_status, SimStatus, capacity=1 << 20)
-    turn_name = arbiter.stores[0].arbiter
-    report_sub = bus.subscribe(t.report(turn_name), ArbiterReport, capacity=1 << 20)
+    report_sub = bus.subscribe(t.report(arbiter.stores[0].arbiter), ArbiterReport, capacity=1 << 20)
 
-    start = clock.now_ns()
     step_ns = round(sim.dt * NS)
     rng = np.random.default_rng(phase_seed) if phase_seed is not None else None
 
-    def loop(hz: float) -> _Periodic:
-        p = _periodic(hz, start)
-        if rng is not None:
-            p.next_ns += int(rng.integers(0, max(1, p.period_ns // step_ns))) * step_ns
-        return p
+    def offset(hz: float) -> int:
+        period = int(NS / hz)
+        return int(rng.integers(0, max(1, period // step_ns))) * step_ns if rng is not None else 0
 
-    loops: list[tuple[_Periodic, Any]] = [(loop(bridge.rate_hz), bridge.cycle)]
-    loops += [(loop(b.rate_hz), b.step) for b in behaviors]
-    arbiter_loop = loop(arbiter.rate_hz)
+    # What the nodes' run loops call, in this order within an instant: the bridge, the
+    # behaviors, the arbiter (whose drive command the bridge's reader takes at once).
+    ls.every(bridge.rate_hz, bridge.cycle, offset_ns=offset(bridge.rate_hz))
+    for b in behaviors:
+        ls.every(b.rate_hz, b.step, offset_ns=offset(b.rate_hz))
+    ls.every(arbiter.rate_hz, arbiter.cycle, offset_ns=offset(arbiter.rate_hz))
 
     monitor = MissionMonitor(None, time_limit_s=limit_s, out=None)
     # The simulator's run loop (damn.sim.node.SimNode.run), one step per instant.
     while True:
-        now = clock.now_ns()
-        for periodic, fn in loops:
-            if periodic.due(now):
-                fn()
-        if arbiter_loop.due(now):
-            arbiter.cycle()
-            for _, cmd in drive_sub.drain():
-                bridge.submit(cmd)
-        status_due = sim.tick()  # the simulator's own step (damn.sim.node.SimNode.tick)
-        clock.set(sim.sim_ns())
+        await ls.run_due()
+        status_due = await ls.call(sim.tick)  # the simulator's own step (SimNode.tick)
+        ls.clock.set(sim.sim_ns())
         if not status_due:
             continue
         # --- the demo's mission monitor, on every status
@@ -991,7 +780,7 @@ def bench_nav(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m damn.navbench [--quick] [--out DIR] [--deployment PATH]``."""
+    """``python -m benchmarks.navbench [--quick] [--out DIR] [--deployment PATH]``."""
     import argparse
 
     ap = argparse.ArgumentParser(prog="damn-navbench", description=(__doc__ or "").split("\n")[0])
