@@ -124,15 +124,36 @@ def test_weight_tables_apply_by_version_and_keep_state() -> None:
     assert set(core.latest) == {"a", "b"}  # votes survive a table change
 
 
-def test_newest_instance_owns_a_name_until_it_goes_stale() -> None:
+def test_a_new_instance_takes_the_name_at_its_first_valid_cycle() -> None:
     core = TurnCore("turn", ArbiterConfig())
     core.offer(tv("a", 0.1, instance="old"), T0)
     core.offer(tv("a", -0.1, instance="new", stamp=T0 + 1), T0)
-    core.offer(tv("a", 0.1, instance="old", stamp=T0 + 2), T0)  # the old process still votes
-    assert core.latest["a"].msg.header.instance == "new"
+    assert core.latest["a"].msg.header.instance == "old"  # a candidate until a cycle
+    r = core.cycle(T0 + 2, ORIGIN)
+    assert core.latest["a"].msg.header.instance == "new" and core.store.handovers == 1
+    assert r.valid == ["a"] and r.command == pytest.approx(-0.1, abs=2e-3)  # counted at once
+    assert core.offer(tv("a", 0.1, instance="old", stamp=T0 + 3), T0) == "swapped"
     later = T0 + 2 * NS  # the new one fell silent: the old one takes the name back
-    core.offer(tv("a", 0.1, instance="old", stamp=later), later)
+    assert core.offer(tv("a", 0.1, instance="old", stamp=later), later) is None
     assert core.latest["a"].msg.header.instance == "old"
+
+
+def test_a_replacement_that_would_not_count_never_takes_the_name() -> None:
+    core = TurnCore("turn", ArbiterConfig(weights={"a": 1.0}))
+    wrong = SpaceSpec(kind="curvature", lo=-0.125, hi=0.125, n=21)
+    t = T0
+    for i in range(20):  # 2 s of both voting: the old one at 0.1, the new one over 21 bins
+        t = T0 + i * NS // 10
+        core.offer(tv("a", 0.1, stamp=t, seq=i + 1, instance="old"), t)
+        core.offer(tv("a", 0.0, stamp=t, seq=i + 1, instance="new", space=wrong), t)
+        r = core.cycle(t, ORIGIN)
+        assert r.valid == ["a"] and r.command == pytest.approx(0.1, abs=2e-3)
+        (waiting,) = r.report.candidates
+        assert (waiting.name, waiting.instance, waiting.status) == ("a", "new", "space")
+    assert core.latest["a"].msg.header.instance == "old" and core.store.handovers == 0
+    later = t + 2 * NS  # the replacement stopped: it is dropped once its vote is stale
+    core.offer(tv("a", 0.1, stamp=later, seq=99, instance="old"), later)
+    assert core.cycle(later, ORIGIN).report.candidates == []
 
 
 def test_forget_ignores_votes_sent_before_the_death() -> None:

@@ -180,3 +180,36 @@ def test_wiring_bridge_without_a_command_publisher(tmp_path: Path) -> None:
     ], problems
     drive = text.replace('params = { kind = "turn" }', 'params = { kind = "drive" }')
     assert check_wiring(load_deployment(write(tmp_path, drive))) == []
+
+
+STEER = """
+from damn import TurnBehavior, bump
+
+class Steer(TurnBehavior):
+    def vote(self, inputs):
+        return bump(self.space, 0.05, 0.03)
+"""
+
+
+@pytest.mark.parametrize("inside", [True, False])
+def test_relative_file_entries_resolve_against_the_project_not_the_cwd(
+    tmp_path: Path, inside: bool
+) -> None:
+    project = tmp_path / "copy"
+    (project / "mine").mkdir(parents=True)
+    (project / "mine" / "steer.py").write_text(STEER)
+    folder = project / "deployments" if inside else project
+    folder.mkdir(exist_ok=True)
+    path = folder / "r.toml"
+    path.write_text(
+        'name = "r"\nnamespace = "r"\n'
+        '[[process]]\nname = "turn"\nentry = "damn.arbiters:ArbiterNode"\n'
+        '[[process]]\nname = "steer"\nentry = "mine/steer.py:Steer"\n'
+    )
+    r = subprocess.run(  # from the repository's root, not the copy's
+        [sys.executable, "-m", "damn", "check", str(path)], capture_output=True, text=True, cwd=ROOT
+    )
+    assert r.returncode == 0, r.stderr
+    from damn.deploy import project_root
+
+    assert project_root(path) == project.resolve()

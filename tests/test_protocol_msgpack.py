@@ -383,6 +383,17 @@ BUILT: dict[str, dict[str, Any]] = {
         axes=[],
         chosen_index=[4],
         decision={"curvature": 0.125},
+        candidates=[
+            {
+                "name": "avoid",
+                "status": "space",
+                "weight": 2.0,
+                "age_s": 0.0,
+                "votes": b"",
+                "max_speed": None,
+                "instance": "rover1:4243",
+            }
+        ],
     ),
     "NodeStatus": _m(
         "NodeStatus",

@@ -306,7 +306,9 @@ async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
     )
     await sup.start()
     try:
-        swap = asyncio.ensure_future(sup.swap("b1", "crash.py:Silent", {}, timeout=60))
+        swap = asyncio.ensure_future(
+            sup.swap("b1", "crash.py:Silent", {}, timeout=60, replace_params=True)
+        )
         await wait_for(lambda: bool(sup._inflight), what="replacement started")
         (proc,) = sup._inflight
         swap.cancel()

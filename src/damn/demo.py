@@ -20,7 +20,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from damn.deploy import Deployment, check_wiring, parse_deployment
+from damn.deploy import Deployment, check_wiring, parse_deployment, project_root
 from damn.deploy.supervisor import Supervisor
 from damn.messages import ArbiterReport, SimStatus, unpack_f32
 from damn.sim.world import load_scenario
@@ -252,7 +252,7 @@ async def run_demo(
     dep = build_demo_deployment(
         template, scenario=scenario, seed=seed, speedup=speedup, strategy=strategy
     )
-    problems = check_wiring(dep)
+    problems = check_wiring(dep, project_root(Path(template)))
     if problems:
         raise ValueError("demo deployment does not wire up:\n  " + "\n  ".join(problems))
     sc = load_scenario(scenario)

@@ -556,6 +556,7 @@ class ArbiterReport(Message, frozen=True, kw_only=True):
     axes: list[SpaceSpec] = []  # the axes of an n-D command space (empty: ``space``)
     chosen_index: list[int] = []  # index of the winning option along each axis
     decision: dict[str, float] = {}  # the command sent, by value name (e.g. curvature, speed)
+    candidates: list[BehaviorEntry] = []  # processes waiting to take a name over (hot swap)
 
 
 class NodeStatus(Message, frozen=True, kw_only=True):

@@ -337,9 +337,12 @@ def load_entry(entry: str, base: Path | None = None) -> Any:
         raise ValueError(f"{target!r} has no attribute {attr!r}") from None
 
 
-def make_node(entry: str, name: str, params: dict[str, Any] | None = None) -> Node:
-    """Instantiate the Node class named by ``entry`` with ``name`` and ``params``."""
-    cls = load_entry(entry)
+def make_node(
+    entry: str, name: str, params: dict[str, Any] | None = None, base: Path | None = None
+) -> Node:
+    """Instantiate the Node class named by ``entry`` with ``name`` and ``params``
+    (a relative ``file.py:Class`` entry is taken from ``base`` if given)."""
+    cls = load_entry(entry, base)
     if not (isinstance(cls, type) and issubclass(cls, Node)):
         raise ValueError(f"{entry!r} is not a damn Node subclass")
     try:

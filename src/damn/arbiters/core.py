@@ -150,6 +150,11 @@ class ArbiterCore(ABC):
             lines.append(self.entry(name, kept, status, w, now_ns, with_votes))
             if status == "valid":
                 valid.append((name, kept, w))
+        # Processes waiting to take a name over (a hot swap), for this cycle's report.
+        self._waiting = [
+            self.entry(name, kept, status, store.weight_of(name), now_ns, False)
+            for name, kept, status in store.waiting(now_ns, pose)
+        ]
         return lines, valid
 
     def entry(
@@ -177,6 +182,7 @@ class ArbiterCore(ABC):
             status=status,
             mode=self.store.mode,
             weights_version=self.store.weights_version,
+            candidates=getattr(self, "_waiting", []),
             **fields,
         )
 

@@ -15,8 +15,11 @@ nothing, when:
   ``avoid``;
 - it was stamped at or before the moment its behavior's liveliness token went
   away (``departed``): in flight when its process died;
-- it comes from the older process of a hot swap while the newer one's vote is
-  fresh (``swapped``);
+- it comes from a process that handed the name over in a hot swap while the
+  owner's vote is fresh (``swapped``). A process other than the owner is a
+  *candidate*: its vote is kept apart and takes the name over only at a cycle
+  where it would be ``valid`` (:meth:`VoteStore.hand_over`), so a bad
+  replacement never leaves the behavior out;
 - it is older by (``stamp_ns``, ``seq``) than the vote kept for the same
   process (``older``), unless more than 1 s older (a restarted sender).
 
@@ -121,7 +124,11 @@ class VoteStore(Generic[V]):
         self._codec: Codec[V] = Codec(vote_type)
         self.kept: dict[str, Kept] = {}
         self.departed: dict[str, int] = {}  # behavior -> when its token went away (ns)
-        self.instances: dict[str, set[str]] = {}  # behavior -> process instances seen
+        # A hot swap: processes waiting to take a name over (behavior -> instance -> vote),
+        # and the processes that handed a name over (their votes refused as ``swapped``).
+        self.candidates: dict[str, dict[str, Kept]] = {}
+        self.retired: dict[str, set[str]] = {}
+        self.handovers = 0
         self.weights: dict[str, float] = dict(weights or {})
         self.default_weight = (
             default_weight if default_weight is not None else (0.0 if self.weights else 1.0)
@@ -199,21 +206,37 @@ class VoteStore(Generic[V]):
             if h.stamp_ns <= died:
                 return self._refuse("departed")  # sent before its process died
             del self.departed[src]
-        seen = self.instances.setdefault(src, set())
         old = self.kept.get(src)
-        if old is not None:
+        if old is not None and h.instance != old.msg.header.instance:
             oh = old.msg.header
-            if h.instance != oh.instance:
-                # The newest process owns the name during a swap; the older one's votes
-                # count again only once the owner's vote is stale (a replacement that died).
-                owner_stale = now_ns - oh.stamp_ns > oh.ttl_s * NS
-                if h.instance in seen and not owner_stale:
+            owner_stale = now_ns - oh.stamp_ns > oh.ttl_s * NS
+            if h.instance in self.retired.get(src, ()):
+                # The older process of a swap that handed over: it counts again only
+                # once the owner's vote is stale (a replacement that stopped voting).
+                if not owner_stale:
                     return self._refuse("swapped")
-            elif (h.stamp_ns, h.seq) <= (oh.stamp_ns, oh.seq) and (
+            else:
+                # Another process under this name (a hot swap): a candidate, counted
+                # only once a cycle finds its vote valid (see :meth:`classify`).
+                cands = self.candidates.setdefault(src, {})
+                prev = cands.get(h.instance)
+                if prev is not None and (h.stamp_ns, h.seq) <= (
+                    prev.msg.header.stamp_ns,
+                    prev.msg.header.seq,
+                ):
+                    return self._refuse("older")
+                cands[h.instance] = Kept(msg, now_ns)
+                self.accepted += 1
+                return None
+        elif old is not None:
+            oh = old.msg.header
+            if (h.stamp_ns, h.seq) <= (oh.stamp_ns, oh.seq) and (
                 h.stamp_ns >= oh.stamp_ns - RESTART_JUMP_NS
             ):
                 return self._refuse("older")
-        seen.add(h.instance)
+        if old is not None and h.instance != old.msg.header.instance:
+            self.retired.setdefault(src, set()).discard(h.instance)
+            self.retired[src].add(old.msg.header.instance)
         self.kept[src] = Kept(msg, now_ns)
         self.accepted += 1
         return None
@@ -226,7 +249,8 @@ class VoteStore(Generic[V]):
         its first newer vote. True if a vote was kept.
         """
         self.departed[behavior] = now_ns
-        self.instances.pop(behavior, None)
+        self.retired.pop(behavior, None)
+        self.candidates.pop(behavior, None)
         return self.kept.pop(behavior, None) is not None
 
     # -- weights --------------------------------------------------------------
@@ -269,9 +293,45 @@ class VoteStore(Generic[V]):
             return "space"
         return "valid"
 
+    def hand_over(self, now_ns: int, pose: Pose2D | None) -> None:
+        """Give a behavior's name to a waiting process (a hot swap) whose newest vote is
+        valid now, or at once if the owner's vote is stale; candidates whose own votes
+        went stale are dropped. Called at the start of every :meth:`classify`."""
+        for name in list(self.candidates):
+            cands = self.candidates[name]
+            for inst, k in list(cands.items()):
+                if now_ns - k.msg.header.stamp_ns > k.msg.header.ttl_s * NS:
+                    del cands[inst]
+            if not cands:
+                del self.candidates[name]
+                continue
+            inst, best = max(cands.items(), key=lambda kv: kv[1].msg.header.stamp_ns)
+            owner = self.kept.get(name)
+            owner_stale = owner is None or (
+                now_ns - owner.msg.header.stamp_ns > owner.msg.header.ttl_s * NS
+            )
+            if owner_stale or self.status(best, now_ns, pose) == "valid":
+                if owner is not None:
+                    self.retired.setdefault(name, set()).add(owner.msg.header.instance)
+                self.retired.get(name, set()).discard(inst)
+                self.kept[name] = best
+                del cands[inst]
+                if not cands:
+                    del self.candidates[name]
+                self.handovers += 1
+
+    def waiting(self, now_ns: int, pose: Pose2D | None) -> list[tuple[str, Kept, Status]]:
+        """Votes of processes waiting to take a name over, with the status they have."""
+        return [
+            (n, k, self.status(k, now_ns, pose))
+            for n in sorted(self.candidates)
+            for _, k in sorted(self.candidates[n].items())
+        ]
+
     def classify(self, now_ns: int, pose: Pose2D | None) -> list[tuple[str, Kept, Status]]:
         """Every kept vote with its status, sorted by behavior name (counted in
-        ``status.<status>``: one per vote per cycle)."""
+        ``status.<status>``: one per vote per cycle). Hands names over first."""
+        self.hand_over(now_ns, pose)
         out = [
             (n, self.kept[n], self.status(self.kept[n], now_ns, pose)) for n in sorted(self.kept)
         ]
@@ -286,6 +346,7 @@ class VoteStore(Generic[V]):
             "received": self.received,
             "accepted": self.accepted,
             "superseded": self.superseded,
+            "handovers": self.handovers,
         }
         out.update({f"refused.{r}": n for r, n in sorted(self.refused.items())})
         out.update({f"status.{s}": n for s, n in sorted(self.statuses.items())})

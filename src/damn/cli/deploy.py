@@ -175,15 +175,36 @@ def stop(
 def swap(
     name: Annotated[str, typer.Argument(help="Behavior to replace.")],
     entry: Annotated[str | None, typer.Option(help="New module:Class or file.py:Class.")] = None,
-    params: Annotated[str | None, typer.Option(help="New parameters (JSON object).")] = None,
+    params: Annotated[
+        str | None,
+        typer.Option(help="Parameters to change (JSON object), merged into the running ones."),
+    ] = None,
+    replace_params: Annotated[
+        bool, typer.Option("--replace-params", help="--params replace all the parameters.")
+    ] = False,
+    timeout: Annotated[
+        float, typer.Option(help="Seconds for the new one to be counted, else it is stopped.")
+    ] = 20.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
 ) -> None:
     """Replace a running behavior atomically: the new one counts before the old one goes."""
-    req: dict[str, Any] = {"op": "swap", "name": name, "entry": entry}
+    if not timeout > 0:
+        fail(f"--timeout must be > 0 s, got {timeout}")
+    req: dict[str, Any] = {"op": "swap", "name": name, "entry": entry, "timeout": timeout}
     if params is not None:
         req["params"] = parse_params(None, params)
-    r = _ctl(req, host, timeout=40.0)
-    typer.echo(f"swapped {name}: now pid {r['pid']} ({r['entry']}), counted by {r['arbiter']!r}")
+        req["replace_params"] = replace_params
+    r = _ctl(req, host, timeout=timeout + 20.0)
+    if as_json:
+        typer.echo(json.dumps(r, indent=2))
+        return
+    typer.echo(
+        f"swapped {name}: now pid {r['pid']} ({r['entry']}), counted by {r['arbiter']!r} "
+        f"from cycle {r['handover_cycle']}; {r['cycles_without_command']} cycles without a "
+        f"command and {r['cycles_without_behavior']} without {name} (of {r['cycles']} "
+        "during the swap)"
+    )
 
 
 @app.command()

@@ -16,10 +16,10 @@ from damn.node import make_node
 from damn.wiring import Wiring
 from damn.wiring import check as check_ports
 
-from .spec import Deployment, DeploymentError, add_project_paths, load_deployment
+from .spec import Deployment, DeploymentError, add_project_paths, load_deployment, project_root
 
 
-def check_wiring(dep: Deployment) -> list[str]:
+def check_wiring(dep: Deployment, base: Path | None = None) -> list[str]:
     """Problems a schema cannot see (empty list: fine). Instantiates every node
     class with its parameters (``__init__`` is pure configuration), offline, and
     checks the wiring every node declares (:meth:`damn.node.Node.wiring`)."""
@@ -29,7 +29,7 @@ def check_wiring(dep: Deployment) -> list[str]:
         if not spec.enabled:
             continue
         try:
-            node = make_node(spec.entry, spec.name, {"ns": dep.namespace, **spec.params})
+            node = make_node(spec.entry, spec.name, {"ns": dep.namespace, **spec.params}, base)
             wirings[spec.name] = node.wiring()
         except Exception as e:  # any failure to configure is reported, not raised
             problems.append(f"process[{i}] ({spec.name!r}): {e}")
@@ -82,7 +82,7 @@ def validate(path: str | Path) -> Deployment:
     """Load and fully check a deployment; raise :class:`DeploymentError` listing problems."""
     dep = load_deployment(path)
     add_project_paths(Path(path))
-    problems = check_wiring(dep)
+    problems = check_wiring(dep, project_root(Path(path)))
     if problems:
         raise DeploymentError(f"{path}: wiring problems:\n" + "\n".join(f"  {p}" for p in problems))
     return dep

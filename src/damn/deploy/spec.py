@@ -250,8 +250,11 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
 
 
 def project_root(deployment_path: Path) -> Path:
-    """The project a deployment file belongs to: the parent of its ``deployments/`` folder."""
-    return deployment_path.resolve().parent.parent
+    """The project a deployment file belongs to: the parent of its ``deployments/``
+    folder, or the file's own folder when it is not in one. Relative ``file.py:Class``
+    entries are resolved against it, by ``damn check`` and the supervisor alike."""
+    folder = Path(deployment_path).resolve().parent
+    return folder.parent if folder.name == "deployments" else folder
 
 
 def add_project_paths(deployment_path: Path) -> None:

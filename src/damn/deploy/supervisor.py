@@ -107,6 +107,7 @@ class Supervisor:
         self._inflight: set[asyncio.subprocess.Process] = (
             set()
         )  # started by a swap, not yet adopted
+        self._swapping: set[str] = set()  # names with a swap in progress
 
     # ------------------------------------------------------------------ zenoh
 
@@ -350,24 +351,68 @@ class Supervisor:
             print(format_ps(self.ps()), file=stream, flush=True)
 
     async def swap(
-        self, name: str, entry: str | None, params: dict[str, Any] | None, timeout: float = 20.0
+        self,
+        name: str,
+        entry: str | None,
+        params: dict[str, Any] | None,
+        timeout: float = 20.0,
+        *,
+        replace_params: bool = False,
     ) -> dict[str, Any]:
         """Replace ``name`` atomically: start the new process under the same name,
         wait until an arbiter counts *its* votes (by instance), then retire the old.
-        If the new one fails to come up, it is ended and the old one stays."""
+
+        ``params`` are merged into the running ones (``replace_params``: they
+        replace them all). The arbiter hands the name over only once the new
+        process's votes are valid, so the old one counts until then; a new one
+        that is not counted within ``timeout`` is ended and the old one stays.
+        One swap per name at a time: a second is refused while one runs. The
+        result says, from the arbiters' reports, at which cycle the new process
+        was first counted and how many cycles went without a command or without
+        the behavior during the swap.
+        """
+        if name in self._swapping:
+            return {"ok": False, "error": f"a swap of {name!r} is already in progress"}
+        self._swapping.add(name)
+        try:
+            return await self._swap(name, entry, params, timeout, replace_params)
+        finally:
+            self._swapping.discard(name)
+
+    async def _swap(
+        self,
+        name: str,
+        entry: str | None,
+        params: dict[str, Any] | None,
+        timeout: float,
+        replace_params: bool,
+    ) -> dict[str, Any]:
         old = self.children.get(name)
         if old is None:
             return {"ok": False, "error": f"no process named {name!r}"}
-        spec = old.spec.model_copy(
-            update={
-                "entry": entry or old.spec.entry,
-                "params": params if params is not None else old.spec.params,
-            }
-        )
+        if params is None:
+            new_params = dict(old.spec.params)
+        elif replace_params:
+            new_params = dict(params)
+        else:
+            new_params = {**old.spec.params, **params}
+        spec = old.spec.model_copy(update={"entry": entry or old.spec.entry, "params": new_params})
         try:
             load_entry(spec.entry, self.root)
         except Exception as e:  # a broken module (SyntaxError...) must not reach a child
             return {"ok": False, "error": f"{spec.entry}: {type(e).__name__}: {e}"}
+        assert self.bus is not None
+        watch = self.bus.subscribe(
+            f"{self.topics.prefix}/report/*", ArbiterReport, capacity=1 << 16
+        )
+        try:
+            return await self._swap_watched(name, old, spec, timeout, watch)
+        finally:
+            watch.close()
+
+    async def _swap_watched(
+        self, name: str, old: Child, spec: ProcessSpec, timeout: float, watch: Any
+    ) -> dict[str, Any]:
         new = Child(spec=spec, role=old.role)
         new.proc = await self._spawn(new)
         new.started = time.monotonic()
@@ -377,16 +422,18 @@ class Supervisor:
         end = loop.time() + timeout
         counted = None
         seen: set[str] = set()
+        reports: list[ArbiterReport] = []
         try:
             while loop.time() < end:
                 if new.proc.returncode is not None:
                     break
-                for rep in list(self.reports.values()):
-                    for b in rep.behaviors:
+                for _, rep in watch.drain():
+                    reports.append(rep)
+                    for b in [*rep.behaviors, *rep.candidates]:
                         if b.name == name:
                             seen.add(f"{b.instance}={b.status}")
                         if b.name == name and b.instance == instance and b.status == "valid":
-                            counted = rep.arbiter
+                            counted = counted or rep.arbiter
                 if counted:
                     break
                 await asyncio.sleep(0.02)
@@ -405,22 +452,35 @@ class Supervisor:
                 f"(waited for instance {instance}; reports showed {sorted(seen) or 'nothing'})"
             )
             tail = _tail(new.log_path, 15) if new.log_path else ""
+            reports += [rep for _, rep in watch.drain()]
             return {
                 "ok": False,
                 "error": f"swap of {name!r} failed: {why}; the old one keeps running",
                 "log": tail,
+                **_swap_proof(name, instance, reports),
             }
         new.state = "running"
         self.children[name] = new
         old.wanted = False
         if old.proc is not None:
             await self._terminate(old.proc)
+        # A few more cycles: the old process's departure must not leave the behavior out.
+        after = loop.time() + 2.0
+        tail_cycles = 0
+        while loop.time() < after and tail_cycles < 3:
+            got = [rep for _, rep in watch.drain() if rep.arbiter == counted]
+            reports += got
+            tail_cycles += len(got)
+            await asyncio.sleep(0.02)
+        self._say(f"swapped {name}: now pid {new.proc.pid}, counted by {counted}")
         return {
             "ok": True,
             "name": name,
             "pid": new.proc.pid,
             "arbiter": counted,
             "entry": spec.entry,
+            "params": spec.params,
+            **_swap_proof(name, instance, reports),
         }
 
     async def _control(self, _key: str, payload: bytes) -> bytes:
@@ -440,7 +500,13 @@ class Supervisor:
                 child = await self.start_child(name)
                 out = {"ok": True, "pid": child.pid}
             elif op == "swap":
-                out = await self.swap(req["name"], req.get("entry"), req.get("params"))
+                out = await self.swap(
+                    req["name"],
+                    req.get("entry"),
+                    req.get("params"),
+                    float(req.get("timeout", 20.0)),
+                    replace_params=bool(req.get("replace_params", False)),
+                )
             elif op == "logs":
                 child = self.children[req["name"]]
                 out = {
@@ -565,3 +631,29 @@ async def control(
         raise LookupError(f"no supervisor answers on {key} (is `damn up` running?)")
     result: dict[str, Any] = json.loads(replies[0][1])
     return result
+
+
+def _swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> dict[str, Any]:
+    """From the reports seen during a swap, of the arbiters that know ``name``: how many
+    cycles, how many without a command or without ``name`` counted, and the cycle at
+    which ``instance`` (the new process) was first counted."""
+    mine = [r for r in reports if any(b.name == name for b in [*r.behaviors, *r.candidates])]
+    handover = next(
+        (
+            r.seq
+            for r in mine
+            if any(
+                b.name == name and b.instance == instance and b.status == "valid"
+                for b in r.behaviors
+            )
+        ),
+        None,
+    )
+    return {
+        "cycles": len(mine),
+        "cycles_without_command": sum(1 for r in mine if r.status != "ok"),
+        "cycles_without_behavior": sum(
+            1 for r in mine if not any(b.name == name and b.status == "valid" for b in r.behaviors)
+        ),
+        "handover_cycle": handover,
+    }

@@ -1,0 +1,196 @@
+"""Hot swap during a running mission: no cycle without a command or without the behavior.
+
+The demo deployment runs under `damn up` (real processes over Zenoh on loopback, at
+real time) while the test swaps its obstacle-avoidance behavior with the README's
+example, with parameters that put it on the wrong command space, with a parameter
+the behavior refuses, and twice at once. Every arbiter report is recorded, and each
+swap's own account (`damn swap --json`) is checked against it. At the end `damn down`
+must leave no process of the deployment behind.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from damn.bus import Bus
+from damn.messages import ArbiterReport
+from damn.settings import ZenohSettings
+from damn.transport import open_zenoh
+
+from .harness import Collector, statuses
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def mission(tmp: Path) -> Path:
+    """The demo deployment at real time (speed-up 1), so the swaps happen while it drives."""
+    text = (
+        (ROOT / "deployments" / "demo.toml").read_text().replace("speedup = 4.0", "speedup = 1.0")
+    )
+    d = tmp / "deployments"
+    d.mkdir()
+    (d / "demo.toml").write_text(text)
+    return d / "demo.toml"
+
+
+def ours(marker: str) -> list[int]:
+    """Pids of live processes whose environment carries ``marker`` (this test's run dir)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            env = Path(f"/proc/{entry}/environ").read_bytes()
+            state = Path(f"/proc/{entry}/stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if marker.encode() in env and state != "Z":
+            pids.append(int(entry))
+    return pids
+
+
+class Mission:
+    def __init__(self, proc: subprocess.Popen[bytes], env: dict[str, str], bus: Bus) -> None:
+        self.proc, self.env, self.bus = proc, env, bus
+
+    def damn(self, *args: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "damn", "--ns", "demo", *args],
+            capture_output=True,
+            text=True,
+            env=self.env,
+            cwd=ROOT,
+            timeout=timeout,
+        )
+
+    async def swap(self, *args: str) -> tuple[int, dict[str, Any], str]:
+        r = await asyncio.to_thread(self.damn, "swap", *args, "--json")
+        out = json.loads(r.stdout) if r.returncode == 0 else {}
+        return r.returncode, out, r.stderr
+
+
+@pytest.fixture
+async def demo(tmp_path: Path) -> AsyncIterator[Mission]:
+    run_dir = tmp_path / "run"
+    env = dict(os.environ, DAMN_RUN_DIR=str(run_dir), PYTHONUNBUFFERED="1")
+    env.pop("DAMN_ZENOH", None)
+    log = (tmp_path / "up.log").open("wb")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "damn",
+            "up",
+            str(mission(tmp_path)),
+            "--logs",
+            str(tmp_path / "logs"),
+        ],
+        env=env,
+        cwd=ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    run_file = run_dir / "demo.json"
+    for _ in range(400):
+        if run_file.exists():
+            break
+        await asyncio.sleep(0.05)
+    assert run_file.exists(), (tmp_path / "up.log").read_text()
+    hub = json.loads(run_file.read_text())["hub"]
+    transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[hub]))
+    m = Mission(proc, env, Bus(transport))
+    try:
+        yield m
+    finally:
+        transport.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        log.close()
+
+
+def window(reports: Collector, first: int, last: int) -> list[ArbiterReport]:
+    return [r for r in reports.messages if first < r.seq <= last]
+
+
+async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_path: Path) -> None:
+    reports = Collector(demo.bus, "damn/demo/report/turn", ArbiterReport)
+    await reports.wait(lambda r: statuses(r).get("avoid") == "valid", timeout=60, what="avoid")
+    old_pid = json.loads(demo.damn("ps", "--json").stdout)
+
+    # 1. The README's example: only safe_distance changes, the space stays the arbiter's.
+    mark = reports.last().seq
+    code, r, err = await demo.swap("avoid", "--params", '{"safe_distance": 4}')
+    assert code == 0, err
+    assert r["params"]["safe_distance"] == 4 and r["params"]["max_curvature"] == 0.5
+    assert r["cycles"] > 0 and r["handover_cycle"] is not None
+    assert r["cycles_without_command"] == 0 and r["cycles_without_behavior"] == 0, r
+    seen = window(reports, mark, reports.last().seq)
+    assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
+
+    # 2. Parameters that replace all of them: the new avoid votes over the default space
+    #    (+-0.125 1/m), not the arbiter's (+-0.5). It never counts; the old one does throughout.
+    mark = reports.last().seq
+    code, _, err = await demo.swap(
+        "avoid", "--params", '{"safe_distance": 4}', "--replace-params", "--timeout", "4"
+    )
+    assert code == 1 and "old one keeps running" in err and "=space" in err, err
+    seen = window(reports, mark, reports.last().seq)
+    assert seen and all(statuses(r).get("avoid") == "valid" for r in seen)
+    assert any(c.name == "avoid" and c.status == "space" for r in seen for c in r.candidates)
+    assert all(r.status == "ok" for r in seen)
+
+    # 3. A parameter the behavior refuses: the replacement exits, the old one stays.
+    mark = reports.last().seq
+    code, _, err = await demo.swap("avoid", "--params", '{"stop_distance": -1}')
+    assert code == 1 and "exited" in err, err
+    seen = window(reports, mark, reports.last().seq)
+    assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
+
+    # 4. Two swaps of the same behavior at once: one is done, the other refused; one avoid.
+    mark = reports.last().seq
+    both = await asyncio.gather(
+        demo.swap("avoid", "--params", '{"safe_distance": 5}'),
+        demo.swap("avoid", "--params", '{"safe_distance": 6}'),
+    )
+    codes = sorted(code for code, _, _ in both)
+    assert codes == [0, 1], both
+    assert any("already in progress" in err for code, _, err in both if code == 1)
+    seen = window(reports, mark, reports.last().seq)
+    assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
+    rows = {row["name"]: row for row in json.loads(demo.damn("ps", "--json").stdout)}
+    avoid_pids = [
+        p
+        for p in ours(str(tmp_path / "run"))
+        if b"--name\x00avoid\x00" in Path(f"/proc/{p}/cmdline").read_bytes()
+    ]
+    assert avoid_pids == [rows["avoid"]["pid"]], (avoid_pids, rows["avoid"])
+    assert rows["avoid"]["pid"] not in [row["pid"] for row in old_pid]
+    reports.close()
+
+    # Nothing of the deployment outlives `damn down`.
+    r2 = await asyncio.to_thread(demo.damn, "down")
+    assert r2.returncode == 0, r2.stderr
+    await asyncio.to_thread(demo.proc.wait, 30)
+    for _ in range(100):
+        if not ours(str(tmp_path / "run")):
+            break
+        await asyncio.sleep(0.1)
+    assert ours(str(tmp_path / "run")) == []
