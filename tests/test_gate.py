@@ -46,6 +46,7 @@ class Aim:
     pan: float
     tilt: float
     source: str = "cam"
+    instance: str = ""
 
 
 class AimPolicy(GatePolicy[Aim]):
@@ -363,7 +364,10 @@ def test_modes_are_logged_and_reported(caplog: pytest.LogCaptureFixture) -> None
     ]
     assert info["pan"] == "0.25" and info["tilt"] == "-0.125" and info["latched"] == "1"
     assert info["mode_since_ns"] == str(g.now)
-    assert set(info) - set(list(info)[:8]) == set(GateCounters().as_info())
+    assert set(info) - set(list(info)[:8]) == set(GateCounters().as_info()) | {
+        "following_instance",
+        "commands_from_retired",
+    }
     assert info["sends"] == "7" and info["stops_by_watchdog"] == "1"
 
 
@@ -581,3 +585,19 @@ def test_head_bridge_driver_selection() -> None:
         HeadBridge("h", driver=HeadDriver(), fail=True)
     with pytest.raises(ValueError, match="rate_hz must be > 0"):
         HeadBridge("h", rate_hz=0)
+
+
+def test_the_gate_follows_the_newest_sending_process() -> None:
+    """An arbiter swap: two processes publish commands; the gate follows the newer one
+    from its first accepted command and ignores the older one while that is fresh."""
+    g = Toy(deadline_s=0.5)
+    old = Aim(0.1, 0.0, instance="host:1")
+    new = Aim(-0.1, 0.0, instance="host:2")
+    assert g.gate.submit(old, g.now)
+    g.advance(0.05)
+    assert g.gate.submit(new, g.now) and g.gate.instance == "host:2"
+    g.advance(0.05)
+    assert not g.gate.submit(old, g.now) and g.gate.from_retired == 1
+    assert g.gate.latest == new
+    g.advance(1.0)  # the newer one went silent past the deadline: the older counts again
+    assert g.gate.submit(old, g.now) and g.gate.instance == "host:1"

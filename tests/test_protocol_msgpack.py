@@ -298,10 +298,20 @@ BUILT: dict[str, dict[str, Any]] = {
         sigma=f32(0, 0.5, 2),
         radius=1.25,
     ),
-    "TurnCommand": _m("TurnCommand", source="turn", seq=3, stamp_ns=11, curvature=-0.0625),
-    "SpeedCommand": _m("SpeedCommand", source="speed", seq=3, stamp_ns=11, speed=1.75),
+    "TurnCommand": _m(
+        "TurnCommand", source="turn", seq=3, stamp_ns=11, curvature=-0.0625, instance="r:1"
+    ),
+    "SpeedCommand": _m(
+        "SpeedCommand", source="speed", seq=3, stamp_ns=11, speed=1.75, instance="r:1"
+    ),
     "DriveCommand": _m(
-        "DriveCommand", source="drive", seq=4, stamp_ns=12, curvature=0.03125, speed=0.5
+        "DriveCommand",
+        source="drive",
+        seq=4,
+        stamp_ns=12,
+        curvature=0.03125,
+        speed=0.5,
+        instance="rover1:4242",
     ),
     "PanTiltCommand": _m("PanTiltCommand", source="fov", seq=5, stamp_ns=13, pan=0.5, tilt=-0.25),
     "WeightTable": _m(

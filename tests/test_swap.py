@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 
 from damn.bus import Bus
-from damn.messages import ArbiterReport
+from damn.messages import ArbiterReport, DriveCommand, NodeStatus
 from damn.settings import ZenohSettings
 from damn.transport import open_zenoh
 
@@ -186,6 +186,30 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     reports.close()
 
     # Nothing of the deployment outlives `damn down`.
+    r2 = await asyncio.to_thread(demo.damn, "down")
+    assert r2.returncode == 0, r2.stderr
+    await asyncio.to_thread(demo.proc.wait, 30)
+    for _ in range(100):
+        if not ours(str(tmp_path / "run")):
+            break
+        await asyncio.sleep(0.1)
+    assert ours(str(tmp_path / "run")) == []
+
+
+async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: Path) -> None:
+    hw = Collector(demo.bus, "damn/demo/hw/vehicle/cmd", DriveCommand)
+    await hw.wait(lambda c: c.speed > 0.5, timeout=60, what="the rover drives")
+    mark = len(hw.messages)
+    code, r, err = await demo.swap("arbiter", "--params", '{"rate_hz": 20}')
+    assert code == 0, err
+    assert r["bridges_following"] == 1 and r["watchdog_stops"] == 0, r
+    assert r["params"]["rate_hz"] == 20 and r["params"]["kind"] == "drive"
+    sent = hw.messages[mark:]
+    assert len(sent) > 10 and all(c.speed > 0 for c in sent), [c.speed for c in sent]
+    bridge = [st for st in await demo.bus.query("damn/demo/node/bridge/*", NodeStatus)]
+    assert len(bridge) == 1
+    assert bridge[0].info["following_instance"].endswith(f":{r['pid']}")
+    hw.close()
     r2 = await asyncio.to_thread(demo.damn, "down")
     assert r2.returncode == 0, r2.stderr
     await asyncio.to_thread(demo.proc.wait, 30)

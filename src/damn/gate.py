@@ -216,6 +216,9 @@ class SafetyGate(Generic[C]):
         self.latest: C | None = None
         """The newest accepted command (None: none, or forgotten by an e-stop)."""
         self.arrival_ns = 0
+        self.instance = ""  # the process whose commands are followed (``instance`` field)
+        self.retired: set[str] = set()  # processes it replaced (an arbiter swap)
+        self.from_retired = 0  # commands ignored because they came from one of those
         self.sent: C | None = None
         """The last command sent (None: nothing sent yet)."""
         self.sent_ns: int | None = None
@@ -253,12 +256,30 @@ class SafetyGate(Generic[C]):
         if not self.policy.accept_command(cmd, now_ns):
             self.counters.rejected += 1
             return False
+        if not self._follow(str(getattr(cmd, "instance", "")), now_ns):
+            return False
         if self.latched:
             self.counters.discarded_while_estop += 1
             return False
         self.counters.commands += 1
         self.latest = cmd
         self.arrival_ns = now_ns
+        return True
+
+    def _follow(self, instance: str, now_ns: int) -> bool:
+        """Which sending process to follow when two publish commands (an arbiter swap):
+        the newest, from its first accepted command; the one it replaced is ignored
+        while the newest's commands are fresh (it counts again once they go stale)."""
+        if instance == self.instance:
+            return True
+        fresh = now_ns - self.arrival_ns <= self.deadline_ns
+        if instance in self.retired and fresh:
+            self.from_retired += 1
+            return False
+        if self.instance:
+            self.retired.add(self.instance)
+        self.retired.discard(instance)
+        self.instance = instance
         return True
 
     def on_estop(self, msg: EStop, now_ns: int) -> None:
@@ -371,6 +392,8 @@ class SafetyGate(Generic[C]):
         }
         out.update(self.state_info())
         out.update(self.counters.as_info())
+        out["following_instance"] = self.instance
+        out["commands_from_retired"] = str(self.from_retired)
         return out
 
 

@@ -315,6 +315,7 @@ class TurnCommand(Message, frozen=True, kw_only=True):
     seq: int
     stamp_ns: int
     curvature: float
+    instance: str = ""  # the sending process ("host:pid"): a bridge follows the newest
 
     def check(self) -> None:
         _finite("curvature", self.curvature)
@@ -327,6 +328,7 @@ class SpeedCommand(Message, frozen=True, kw_only=True):
     seq: int
     stamp_ns: int
     speed: float
+    instance: str = ""  # the sending process ("host:pid"): a bridge follows the newest
 
     def check(self) -> None:
         _finite("speed", self.speed)
@@ -340,6 +342,7 @@ class DriveCommand(Message, frozen=True, kw_only=True):
     stamp_ns: int
     curvature: float
     speed: float
+    instance: str = ""  # the sending process ("host:pid"): a bridge follows the newest
 
     def check(self) -> None:
         _finite("drive", self.curvature, self.speed)

@@ -14,8 +14,12 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import socket
 from collections import Counter
 from typing import Any, ClassVar, Literal
+
+import msgspec
 
 from damn.bus import Publisher, Subscription
 from damn.messages import ArbiterReport, Pose2D, VehicleState, WeightTable
@@ -107,6 +111,8 @@ class ArbiterNode(Node):
             raise ValueError(f"arbiter {dup[0]!r} is hosted twice in {name!r}")
         self.cycles = 0
         self.cycles_without_command = 0
+        self.commands = 0
+        self.instance = f"{socket.gethostname()}:{os.getpid()}"
         self.pose: Pose2D | None = None
 
     @property
@@ -129,7 +135,12 @@ class ArbiterNode(Node):
         return w
 
     def info(self) -> dict[str, str]:
-        out = {"kind": self.kind, "cycles": str(self.cycles)}
+        out = {
+            "kind": self.kind,
+            "cycles": str(self.cycles),
+            "commands": str(self.commands),
+            "instance": self.instance,
+        }
         subs = getattr(self, "_votes", [])
         for i, store in enumerate(self.stores):
             a = store.arbiter
@@ -237,7 +248,10 @@ class ArbiterNode(Node):
         decisions = [core.decide(now, self.pose) for core in self.cores]
         for d in decisions:
             for out, cmd in d.commands.items():
+                if hasattr(cmd, "instance"):  # which process sent it: bridges follow the newest
+                    cmd = msgspec.structs.replace(cmd, instance=self.instance)
                 self._cmd_pubs[out].publish(cmd)
+                self.commands += 1
         if not decisions[0].commands:
             self.cycles_without_command += 1
         if self.publish_reports:

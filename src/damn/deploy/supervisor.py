@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 from damn.bus import Bus
 from damn.deploy.spec import Deployment, ProcessSpec
-from damn.messages import ArbiterReport, EStop, encode
+from damn.messages import ArbiterReport, EStop, NodeStatus, encode
 from damn.node import load_entry
 from damn.settings import ZenohSettings
 from damn.topics import Topics
@@ -410,9 +410,26 @@ class Supervisor:
         finally:
             watch.close()
 
+    async def _swap_arbiter(
+        self, name: str, old: Child, spec: ProcessSpec, timeout: float
+    ) -> dict[str, Any]:
+        return await _swap_arbiter_body(self, name, old, spec, timeout)
+
+    async def _bridges(self) -> list[NodeStatus]:
+        """Every vehicle or head bridge's status (their ``following_instance``, counters)."""
+        assert self.bus is not None
+        return await self.bus.query(f"{self.topics.prefix}/node/bridge/*", NodeStatus, timeout=1.0)
+
     async def _swap_watched(
         self, name: str, old: Child, spec: ProcessSpec, timeout: float, watch: Any
     ) -> dict[str, Any]:
+        if old.role == "arbiter":
+            return await self._swap_arbiter(name, old, spec, timeout)
+        if old.role != "behavior":
+            return {
+                "ok": False,
+                "error": f"{name!r} is a {old.role}: only behaviors and arbiters swap",
+            }
         new = Child(spec=spec, role=old.role)
         new.proc = await self._spawn(new)
         new.started = time.monotonic()
@@ -631,6 +648,86 @@ async def control(
         raise LookupError(f"no supervisor answers on {key} (is `damn up` running?)")
     result: dict[str, Any] = json.loads(replies[0][1])
     return result
+
+
+async def _swap_arbiter_body(
+    sup: Supervisor, name: str, old: Child, spec: ProcessSpec, timeout: float
+) -> dict[str, Any]:
+    """An arbiter swap: both arbiters publish while the new one comes up; every bridge
+    that followed the old one follows the new one from its first command (the
+    ``instance`` field); then the old one goes. The bridges' watchdog never fires."""
+    assert sup.bus is not None
+    host = socket.gethostname()
+    old_instance = f"{host}:{old.pid}"
+    before = {b.pid: b for b in await sup._bridges()}
+    followers = [b.pid for b in before.values() if b.info.get("following_instance") == old_instance]
+    new = Child(spec=spec, role=old.role)
+    new.proc = await sup._spawn(new)
+    new.started = time.monotonic()
+    sup._inflight.add(new.proc)
+    instance = f"{host}:{new.proc.pid}"
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    done = False
+    status: dict[str, str] = {}
+    try:
+        while loop.time() < end and new.proc.returncode is None:
+            mine = [
+                st
+                for st in await sup.bus.query(
+                    f"{sup.topics.prefix}/node/arbiter/{name}", NodeStatus, timeout=1.0
+                )
+                if st.pid == new.proc.pid
+            ]
+            status = mine[0].info if mine else {}
+            bridges = {b.pid: b for b in await sup._bridges()}
+            switched = all(
+                bridges[p].info.get("following_instance") == instance
+                for p in followers
+                if p in bridges
+            )
+            if int(status.get("commands", "0")) > 0 and switched:
+                done = True
+                break
+            await asyncio.sleep(0.05)
+    except BaseException:
+        await asyncio.shield(sup._terminate(new.proc))
+        raise
+    finally:
+        sup._inflight.discard(new.proc)
+    if not done:
+        exited = new.proc.returncode
+        await sup._terminate(new.proc)
+        why = (
+            f"the new process exited with {exited}"
+            if exited is not None
+            else f"the new arbiter published {status.get('commands', 'no')} commands and the "
+            f"bridges did not follow it within {timeout:.0f}s"
+        )
+        return {"ok": False, "error": f"swap of {name!r} failed: {why}; the old one keeps running"}
+    new.state = "running"
+    sup.children[name] = new
+    old.wanted = False
+    if old.proc is not None:
+        await sup._terminate(old.proc)
+    after = {b.pid: b for b in await sup._bridges()}
+    stops = sum(
+        int(after[p].info.get("stops_by_watchdog", "0"))
+        - int(before[p].info.get("stops_by_watchdog", "0"))
+        for p in after
+        if p in before
+    )
+    sup._say(f"swapped arbiter {name}: now pid {new.proc.pid}")
+    return {
+        "ok": True,
+        "name": name,
+        "pid": new.proc.pid,
+        "arbiter": name,
+        "entry": spec.entry,
+        "params": spec.params,
+        "bridges_following": len(followers),
+        "watchdog_stops": stops,
+    }
 
 
 def _swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> dict[str, Any]:
