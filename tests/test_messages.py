@@ -31,6 +31,7 @@ from damn.messages import (
     DriveCommand,
     EStop,
     GridVotes,
+    Handover,
     HeadState,
     Message,
     ModeEvent,
@@ -229,6 +230,7 @@ STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
         TeleopCommand, source=texts, stamp_ns=i64, curvature=finite, speed=finite
     ),
     "ClockTick": st.builds(ClockTick, stamp_ns=i64, speedup=finite),
+    "Handover": st.builds(Handover, role=texts, name=texts, instance=texts, stamp_ns=i64),
     "EStop": st.builds(EStop, engaged=st.booleans(), source=texts, stamp_ns=i64, reason=texts),
     "ArbiterReport": reports,
     "NodeStatus": st.builds(
@@ -309,6 +311,7 @@ SAMPLES: dict[str, Message] = {
     ),
     "TeleopCommand": TeleopCommand(source="operator", stamp_ns=5, curvature=0.05, speed=0.5),
     "ClockTick": ClockTick(stamp_ns=5, speedup=4.0),
+    "Handover": Handover(role="bridge", name="bridge", instance="rover1:4243", stamp_ns=6),
     "EStop": EStop(engaged=True, source="operator", stamp_ns=5, reason="test"),
     "ArbiterReport": ArbiterReport(
         arbiter="turn",

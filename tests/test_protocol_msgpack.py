@@ -354,6 +354,7 @@ BUILT: dict[str, dict[str, Any]] = {
         "TeleopCommand", source="operator", stamp_ns=20, curvature=0.0625, speed=0.25
     ),
     "ClockTick": _m("ClockTick", stamp_ns=21, speedup=8.0),
+    "Handover": _m("Handover", role="bridge", name="bridge", instance="rover1:4243", stamp_ns=25),
     "EStop": _m("EStop", engaged=True, source="operator", stamp_ns=22, reason="red button"),
     "ArbiterReport": _m(
         "ArbiterReport",

@@ -279,6 +279,7 @@ async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path)
         await wait_for(lambda: sup.children["steer"].pid != first_pid, what="swap done")
         during = [m for m in reports.messages if m.seq > mark]
         assert all(m.command is not None for m in during)  # no cycle without a command
+        assert all(statuses(m).get("steer") == "valid" for m in during)  # nor without steer
         # A broken save leaves the running version in place.
         second_pid = sup.children["steer"].pid
         (src_dir / "steer.py").write_text("this is not python(\n")

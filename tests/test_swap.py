@@ -11,6 +11,7 @@ must leave no process of the deployment behind.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import signal
@@ -218,3 +219,24 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: 
             break
         await asyncio.sleep(0.1)
     assert ours(str(tmp_path / "run")) == []
+
+
+async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Mission, tmp_path: Path) -> None:
+    hw = Collector(demo.bus, "damn/demo/hw/vehicle/cmd", DriveCommand)
+    await hw.wait(lambda c: c.speed > 0.8, timeout=60, what="the rover drives")
+    mark = len(hw.messages)
+    code, r, err = await demo.swap("bridge", "--params", '{"max_speed": 1.4}')
+    assert code == 0, err
+    assert r["mode"] == "driving" and r["watchdog_stops"] == 0, r
+    assert r["params"]["max_speed"] == 1.4 and r["params"]["driver"] == "sim"
+    await asyncio.sleep(0.5)
+    sent = hw.messages[mark:]
+    speeds = [c.speed for c in sent]
+    # Every cycle a command, none a stop: the new bridge started from the measured motion.
+    assert len(sent) > 10 and min(speeds) > 0.5
+    stamps = [c.stamp_ns for c in sent]
+    assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.2e9
+    assert max(speeds[-5:]) <= 1.4 + 1e-9  # the new limit is the one in force
+    rows = {row["name"]: row for row in json.loads(demo.damn("ps", "--json").stdout)}
+    assert rows["bridge"]["pid"] == r["pid"]
+    hw.close()

@@ -260,7 +260,8 @@ class MavlinkDriver:
         if self._conn is None:
             return
         tx = [t for t in self._threads if t.name == "mavlink-tx"]
-        self._put(("stop",))
+        if self._bridge is None or not self._bridge.handed_over:  # else a replacement drives
+            self._put(("stop",))
         self._put(("quit",))
         for th in tx:
             await asyncio.to_thread(th.join, 3.0)

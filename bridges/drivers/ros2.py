@@ -374,14 +374,19 @@ class Ros2Driver:
         self.odom_in += 1
         return state
 
+    def _handed_over(self) -> bool:
+        return self._bridge is not None and self._bridge.handed_over
+
     async def close(self) -> None:
         if self._rclpy is not None:
             if self._rclpy_open:
                 self._rclpy_open = False
-                await asyncio.to_thread(self._rclpy.stop, (0.0, 0.0))
+                final = None if self._handed_over() else (0.0, 0.0)
+                await asyncio.to_thread(self._rclpy.stop, final)
             return
         if self._pub is not None:
-            self._pub.put(encode_twist(self._store, 0.0, 0.0))
+            if not self._handed_over():  # a replacement drives: no last stop from here
+                self._pub.put(encode_twist(self._store, 0.0, 0.0))
             self._pub.close()
             self._pub = None
         if self._odom is not None:

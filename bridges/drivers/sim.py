@@ -73,7 +73,8 @@ class SimDriver:
 
     async def close(self) -> None:
         if self._pub is not None and self._bridge is not None:
-            self.send(self._k, 0.0, self._bridge.clock.now_ns())
+            if not self._bridge.handed_over:  # a replacement drives: no last stop from here
+                self.send(self._k, 0.0, self._bridge.clock.now_ns())
             self._pub.close()
             self._pub = None
         if self._sub is not None:

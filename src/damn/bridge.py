@@ -275,6 +275,13 @@ class VehicleBridge(GatedBridge[DriveCommand, VehicleState, Driver]):
             return self._stopped
         return msgspec.structs.replace(last, speed=0.0)
 
+    def seed_command(self, state: VehicleState | None) -> DriveCommand | None:
+        """Taking over from another bridge: the limits start from the measured motion."""
+        if state is None:
+            return None
+        k, v = self.limits.clip(state.curvature, state.speed)
+        return msgspec.structs.replace(self._stopped, curvature=k, speed=v)
+
     def limit_command(self, prev: DriveCommand, target: DriveCommand, dt: float) -> DriveCommand:
         k, v = self.limits.step(
             (prev.curvature, prev.speed), self.limits.clip(target.curvature, target.speed), dt

@@ -53,6 +53,8 @@ from __future__ import annotations
 import abc
 import logging
 import math
+import os
+import socket
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
@@ -60,7 +62,7 @@ from typing import Any, ClassVar, Generic, Literal, Protocol, TypeVar, runtime_c
 
 from damn.bus import Publisher, Subscription
 from damn.clock import NS
-from damn.messages import EStop, Message, WireError
+from damn.messages import EStop, Handover, Message, WireError
 from damn.node import Node, load_entry
 from damn.wiring import Port, Wiring
 
@@ -433,6 +435,10 @@ def _check_driver(drv: object, what: str) -> None:
             raise ValueError(f"driver {what!r} has no {method}() method")
 
 
+ENV_STANDBY = "DAMN_STANDBY"
+"""Set to ``1`` by the supervisor for a bridge started as a swap's replacement."""
+
+
 class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
     """A bridge node around a :class:`SafetyGate`: command type ``CM``, measured state
     type ``SM``, driver type ``D``.
@@ -468,8 +474,14 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         deadline_s: float = 0.5,
         start_estopped: bool = False,
         on_arrival: bool = False,
+        standby: bool | None = None,
     ) -> None:
         super().__init__(name, ns=ns)
+        # A replacement started by a swap waits, without sending, for its hand-over.
+        self.standby = os.environ.get(ENV_STANDBY) == "1" if standby is None else bool(standby)
+        self.handed_over = False
+        self.instance = f"{socket.gethostname()}:{os.getpid()}"
+        self._last_state: SM | None = None
         _check_positive("rate_hz", rate_hz)
         _check_positive("deadline_s", deadline_s)
         self.command_type = command_type
@@ -519,6 +531,7 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
             subscribes=[
                 Port(self.command_key(), self.command_type),
                 Port(self.topics.estop, EStop),
+                Port(self.topics.handover(self.role, self.name), Handover),
             ],
         )
 
@@ -556,6 +569,9 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
     def info(self) -> dict[str, str]:
         out = {"driver": self.driver_name}
         out.update(self.gate.info())
+        out["standby"] = "1" if self.standby else "0"
+        out["handed_over"] = "1" if self.handed_over else "0"
+        out["instance"] = self.instance
         driver_info = getattr(self.driver, "info", None)
         if callable(driver_info):
             try:
@@ -575,8 +591,12 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
             self.topics.estop, EStop, delivery="fifo"
         )
         self._state_pub: Publisher[SM] = self.bus.publisher(self.state_key(), self.state_type)
+        self._handover: Subscription[Handover] = self.bus.subscribe(
+            self.topics.handover(self.role, self.name), Handover, delivery="fifo"
+        )
         await self.driver.open(self)
-        self.gate.open(started)
+        if not self.standby:
+            self.gate.open(started)
         self.log.info(
             "driver %s open; %g Hz, deadline %g s, limits %s",
             self.driver_name,
@@ -587,6 +607,37 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         await self._ask_estop_state()
         self.spawn(self._read_estop(), name="estop")
         self.spawn(self._read_commands(), name=self.command_kind)
+        self.spawn(self._read_handover(), name="handover")
+        if self.standby:
+            self.log.info("standby: a replacement, waiting for its hand-over")
+
+    @property
+    def active(self) -> bool:
+        """True while this bridge drives (not a replacement in standby, not handed over)."""
+        return not self.standby and not self.handed_over
+
+    def seed_command(self, state: SM | None) -> CM | None:
+        """The command to start the limits from when taking over from another bridge
+        (a bumpless transfer from the measured ``state``); None: from the safe command."""
+        return None
+
+    async def _read_handover(self) -> None:
+        while True:
+            _, msg = await self._handover.recv()
+            now = self.clock.now_ns()
+            if msg.instance == self.instance and self.standby:
+                seed = self.seed_command(self._last_state)
+                if seed is not None and self.check_command(seed):
+                    self.gate.sent = seed
+                self.standby = False
+                self.gate.open(now)
+                self.log.info("hand-over: this bridge drives now")
+                self.cycle()
+            elif msg.instance != self.instance and self.active:
+                # A replacement drives from now on: stop sending, without a last stop.
+                self.handed_over = True
+                self.gate.live = False
+                self.log.info("handed over to %s: no longer sending", msg.instance)
 
     async def _ask_estop_state(self) -> None:
         """A bridge that starts after an e-stop was engaged must not move: ask whoever
@@ -612,7 +663,7 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
     async def _read_commands(self) -> None:
         while True:
             _, cmd = await self._commands.recv()
-            if self.submit(cmd) and self.on_arrival:
+            if self.submit(cmd) and self.on_arrival and self.active:
                 self.forward()
 
     async def _read_estop(self) -> None:
@@ -640,8 +691,10 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         return self.gate.decide(now_ns)
 
     def cycle(self) -> None:
-        """One control cycle: decide, limit, send, publish the measured state."""
-        self.gate.cycle(self.clock.now_ns())
+        """One control cycle: decide, limit, send, publish the measured state (a bridge
+        in standby or handed over sends nothing)."""
+        if self.active:
+            self.gate.cycle(self.clock.now_ns())
         self._publish_state()
 
     def forward(self) -> bool:
@@ -671,6 +724,7 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
             self.counters.bad_states += 1
             self._log_error("driver produced a bad %s state: %s", self.state_kind, e)
             return
+        self._last_state = st
         self._state_pub.publish(st)
         self.counters.states += 1
 

@@ -496,6 +496,17 @@ class TeleopCommand(Message, frozen=True, kw_only=True):
         _finite("teleop", self.curvature, self.speed)
 
 
+class Handover(Message, frozen=True, kw_only=True):
+    """A hot swap of a process that drives hardware (a bridge): from now on the process
+    ``instance`` of ``role``/``name`` drives; the other one under that name stops sending
+    (without a final stop command), the named one starts from the measured state."""
+
+    role: str
+    name: str
+    instance: str
+    stamp_ns: int
+
+
 class ClockTick(Message, frozen=True, kw_only=True):
     """The simulated clock (ns); nodes on simulated time follow it."""
 
@@ -592,6 +603,7 @@ AnyMessage = Union[  # noqa: UP007 - msgspec needs a runtime Union of the tagged
     RangeScan,
     SimStatus,
     TeleopCommand,
+    Handover,
     ClockTick,
     EStop,
     ArbiterReport,

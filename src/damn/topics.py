@@ -95,6 +95,10 @@ class Topics:
     def sim_status(self) -> str:
         return f"{self.prefix}/sim/status"
 
+    def handover(self, role: str, name: str) -> str:
+        """Hand-over of a hardware-driving process during a swap (a :class:`Handover`)."""
+        return f"{self.prefix}/handover/{check_name(role, 'role')}/{check_name(name)}"
+
     def alive(self, role: str, name: str) -> str:
         """Liveliness token of one process."""
         return f"{self.prefix}/alive/{check_name(role, 'role')}/{check_name(name)}"

@@ -173,7 +173,7 @@ def stop(
 
 @app.command()
 def swap(
-    name: Annotated[str, typer.Argument(help="Behavior or arbiter to replace.")],
+    name: Annotated[str, typer.Argument(help="Behavior, arbiter or bridge to replace.")],
     entry: Annotated[str | None, typer.Option(help="New module:Class or file.py:Class.")] = None,
     params: Annotated[
         str | None,
@@ -188,7 +188,8 @@ def swap(
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
     host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
 ) -> None:
-    """Replace a running behavior or arbiter atomically: the new one counts before the old goes."""
+    """Replace a running behavior, arbiter or bridge atomically: the new one works before the
+    old one goes."""
     if not timeout > 0:
         fail(f"--timeout must be > 0 s, got {timeout}")
     req: dict[str, Any] = {"op": "swap", "name": name, "entry": entry, "timeout": timeout}
@@ -198,6 +199,12 @@ def swap(
     r = _ctl(req, host, timeout=timeout + 20.0)
     if as_json:
         typer.echo(json.dumps(r, indent=2))
+        return
+    if "mode" in r:  # a bridge
+        typer.echo(
+            f"swapped bridge {name}: now pid {r['pid']} ({r['entry']}), {r['mode']}, "
+            f"{r['watchdog_stops']} watchdog stops"
+        )
         return
     if "watchdog_stops" in r:  # an arbiter: what the bridges saw
         typer.echo(

@@ -32,7 +32,7 @@ from typing import Any, TextIO
 
 from damn.bus import Bus
 from damn.deploy.spec import Deployment, ProcessSpec
-from damn.messages import ArbiterReport, EStop, NodeStatus, encode
+from damn.messages import ArbiterReport, EStop, Handover, NodeStatus, encode
 from damn.node import load_entry
 from damn.settings import ZenohSettings
 from damn.topics import Topics
@@ -168,7 +168,9 @@ class Supervisor:
         except ValueError:
             return "?"
 
-    async def _spawn(self, child: Child) -> asyncio.subprocess.Process:
+    async def _spawn(
+        self, child: Child, extra_env: dict[str, str] | None = None
+    ) -> asyncio.subprocess.Process:
         spec = child.spec
         args = [
             sys.executable,
@@ -186,7 +188,7 @@ class Supervisor:
             stdin=asyncio.subprocess.DEVNULL,
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.STDOUT,
-            env=self.env_for(spec),
+            env={**self.env_for(spec), **(extra_env or {})},
             start_new_session=True,
             cwd=self.root,
         )
@@ -425,10 +427,12 @@ class Supervisor:
     ) -> dict[str, Any]:
         if old.role == "arbiter":
             return await self._swap_arbiter(name, old, spec, timeout)
+        if old.role == "bridge":
+            return await _swap_bridge_body(self, name, old, spec, timeout)
         if old.role != "behavior":
             return {
                 "ok": False,
-                "error": f"{name!r} is a {old.role}: only behaviors and arbiters swap",
+                "error": f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap",
             }
         new = Child(spec=spec, role=old.role)
         new.proc = await self._spawn(new)
@@ -727,6 +731,81 @@ async def _swap_arbiter_body(
         "params": spec.params,
         "bridges_following": len(followers),
         "watchdog_stops": stops,
+    }
+
+
+async def _swap_bridge_body(
+    sup: Supervisor, name: str, old: Child, spec: ProcessSpec, timeout: float
+) -> dict[str, Any]:
+    """A bridge swap: the replacement starts in standby (it reads commands and state but
+    sends nothing); once it has both, a Handover makes it drive, starting its limits
+    from the measured motion, and makes the old one stop sending without a last stop
+    command; then the old one goes. The actuator gets a command every cycle."""
+    assert sup.bus is not None
+    host = socket.gethostname()
+
+    async def status_of(pid: int | None) -> dict[str, str]:
+        for st in await sup._bridges():
+            if st.pid == pid and st.name == name:
+                return st.info
+        return {}
+
+    before = await status_of(old.pid)
+    new = Child(spec=spec, role=old.role)
+    new.proc = await sup._spawn(new, {"DAMN_STANDBY": "1"})
+    new.started = time.monotonic()
+    sup._inflight.add(new.proc)
+    instance = f"{host}:{new.proc.pid}"
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    ready = driving = False
+    info: dict[str, str] = {}
+    pub = sup.bus.publisher(sup.topics.handover("bridge", name), Handover, kind="command")
+    try:
+        while loop.time() < end and new.proc.returncode is None:
+            info = await status_of(new.proc.pid)
+            if ready and info.get("standby") == "0":
+                driving = True
+                break
+            fed = int(info.get("commands", "0")) > 0 or before.get("mode") != "driving"
+            if info.get("standby") == "1" and fed and int(info.get("states", "0")) > 0:
+                ready = True  # (again, until it is seen: a message may race the subscription)
+                pub.publish(
+                    Handover(role="bridge", name=name, instance=instance, stamp_ns=time.time_ns())
+                )
+            await asyncio.sleep(0.05)
+    except BaseException:
+        await asyncio.shield(sup._terminate(new.proc))
+        raise
+    finally:
+        sup._inflight.discard(new.proc)
+        pub.close()
+    if not driving:
+        exited = new.proc.returncode
+        await sup._terminate(new.proc)
+        why = (
+            f"the new process exited with {exited}"
+            if exited is not None
+            else f"the new bridge never became ready within {timeout:.0f}s "
+            f"(standby {info.get('standby')}, commands {info.get('commands')}, "
+            f"states {info.get('states')})"
+        )
+        return {"ok": False, "error": f"swap of {name!r} failed: {why}; the old one keeps running"}
+    new.state = "running"
+    sup.children[name] = new
+    old.wanted = False
+    if old.proc is not None:
+        await sup._terminate(old.proc)
+    after = await status_of(new.proc.pid)
+    sup._say(f"swapped bridge {name}: now pid {new.proc.pid}")
+    return {
+        "ok": True,
+        "name": name,
+        "pid": new.proc.pid,
+        "entry": spec.entry,
+        "params": spec.params,
+        "mode": after.get("mode"),
+        "watchdog_stops": int(after.get("stops_by_watchdog", "0")),
     }
 
 
