@@ -127,6 +127,18 @@ async def demo(tmp_path: Path) -> AsyncIterator[Mission]:
         log.close()
 
 
+async def down_leaves_nothing(demo: Mission, tmp_path: Path) -> None:
+    """`damn down`, then no process of this deployment is left."""
+    r = await asyncio.to_thread(demo.damn, "down")
+    assert r.returncode == 0, r.stderr
+    await asyncio.to_thread(demo.proc.wait, 30)
+    for _ in range(100):
+        if not ours(str(tmp_path / "run")):
+            break
+        await asyncio.sleep(0.1)
+    assert ours(str(tmp_path / "run")) == []
+
+
 def window(reports: Collector, first: int, last: int) -> list[ArbiterReport]:
     return [r for r in reports.messages if first < r.seq <= last]
 
@@ -186,15 +198,7 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     assert rows["avoid"]["pid"] not in [row["pid"] for row in old_pid]
     reports.close()
 
-    # Nothing of the deployment outlives `damn down`.
-    r2 = await asyncio.to_thread(demo.damn, "down")
-    assert r2.returncode == 0, r2.stderr
-    await asyncio.to_thread(demo.proc.wait, 30)
-    for _ in range(100):
-        if not ours(str(tmp_path / "run")):
-            break
-        await asyncio.sleep(0.1)
-    assert ours(str(tmp_path / "run")) == []
+    await down_leaves_nothing(demo, tmp_path)  # nothing outlives `damn down`
 
 
 async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: Path) -> None:
@@ -211,14 +215,7 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: 
     assert len(bridge) == 1
     assert bridge[0].info["following_instance"].endswith(f":{r['pid']}")
     hw.close()
-    r2 = await asyncio.to_thread(demo.damn, "down")
-    assert r2.returncode == 0, r2.stderr
-    await asyncio.to_thread(demo.proc.wait, 30)
-    for _ in range(100):
-        if not ours(str(tmp_path / "run")):
-            break
-        await asyncio.sleep(0.1)
-    assert ours(str(tmp_path / "run")) == []
+    await down_leaves_nothing(demo, tmp_path)
 
 
 async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Mission, tmp_path: Path) -> None:
@@ -240,3 +237,4 @@ async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Mission, tmp_pa
     rows = {row["name"]: row for row in json.loads(demo.damn("ps", "--json").stdout)}
     assert rows["bridge"]["pid"] == r["pid"]
     hw.close()
+    await down_leaves_nothing(demo, tmp_path)
