@@ -621,6 +621,16 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         (a bumpless transfer from the measured ``state``); None: from the safe command."""
         return None
 
+    def supervisor_lost(self) -> None:
+        """The supervisor died: latch a stop at once (the driver gets it now), then the
+        node shuts down, commanding the stop once more on its way out."""
+        self.log.error("the supervisor died: stopping the %s and shutting down", self.state_kind)
+        now = self.clock.now_ns()
+        self.gate.on_estop(
+            EStop(engaged=True, source="supervisor", stamp_ns=now, reason="the supervisor died"),
+            now,
+        )
+
     async def _read_handover(self) -> None:
         while True:
             _, msg = await self._handover.recv()

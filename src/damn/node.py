@@ -43,6 +43,8 @@ from damn.wiring import Wiring
 log = logging.getLogger("damn.node")
 
 ENV_NS = "DAMN_NS"
+ENV_SUPERVISOR_PID = "DAMN_SUPERVISOR_PID"
+"""Set by the supervisor for its children: the pid of their parent, the supervisor."""
 ENV_SIM_TIME = "DAMN_SIM_TIME"
 
 
@@ -154,6 +156,11 @@ class Node:
     async def teardown(self) -> None:
         """Called once on shutdown, before the session closes."""
 
+    def supervisor_lost(self) -> None:
+        """Called when the supervisor that started this process died (the node then
+        shuts down: no orphan keeps running). Bridges override it to stop first."""
+        self.log.error("the supervisor died: shutting down")
+
 
 @contextlib.asynccontextmanager
 async def open_node(
@@ -244,6 +251,15 @@ async def serve(node: Node, transport: Transport, *, clock: Clock | None = None)
             raise node._failure
 
 
+async def _watch_supervisor(node: Node, supervisor_pid: int, period_s: float = 0.1) -> None:
+    """Return once the supervisor that started this process is gone: this process was
+    reparented (its parent pid changed). Local, so a network cut between hosts never
+    looks like a supervisor's death; the node's :meth:`Node.supervisor_lost` runs first."""
+    while os.getppid() == supervisor_pid:
+        await asyncio.sleep(period_s)
+    node.supervisor_lost()
+
+
 def configure_logging() -> None:
     """Log to stderr with the level in ``DAMN_LOG`` (default INFO)."""
     level = os.environ.get("DAMN_LOG", "INFO").upper()
@@ -283,10 +299,16 @@ def run_node(
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, task.cancel)
         transport = open_zenoh(settings)
+        watch = None
+        if os.environ.get(ENV_SUPERVISOR_PID, "").isdigit():
+            watch = loop.create_task(_watch_supervisor(node, int(os.environ[ENV_SUPERVISOR_PID])))
+            watch.add_done_callback(lambda t: None if t.cancelled() else task.cancel())
         try:
             follow = sim_time and not node.clock_source
             await serve(node, transport, clock=SimClock() if follow else None)
         finally:
+            if watch is not None:
+                watch.cancel()
             transport.close()
 
     try:

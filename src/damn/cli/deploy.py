@@ -57,11 +57,18 @@ def up(
 ) -> None:
     """Start and supervise a deployment until Ctrl-C or `damn down`."""
     from damn.deploy import project_root
-    from damn.deploy.supervisor import Supervisor, write_run_file
+    from damn.deploy.supervisor import Supervisor, read_run_file, write_run_file
 
     dep = _load(deployment)
     if host not in dep.hosts:
         fail(f"--host {host!r} is not in the deployment's hosts ({sorted(dep.hosts)})")
+    running = read_run_file(dep.namespace)
+    if running is not None and running.get("host") == host:
+        fail(
+            f"namespace {dep.namespace!r} is already running on {host}: supervisor pid "
+            f"{running.get('pid')} ({running.get('deployment')}); "
+            f"`damn --ns {dep.namespace} down` first"
+        )
 
     async def main() -> None:
         sup = Supervisor(
@@ -237,22 +244,44 @@ def estop(
     )
     key = Topics(G.ns).estop
 
-    async def main() -> None:
+    async def main() -> tuple[int, int]:
+        from damn.bus import Bus
+        from damn.messages import NodeStatus
+
         transport = open_zenoh(client_settings())
         try:
             p = transport.publisher(key, kind="command")
-            for _ in range(10):  # e-stop is idempotent: repeat to survive a lossy link
+            want = "0" if release else "1"
+            bus = Bus(transport)
+            confirmed = total = 0
+            for _ in range(20):  # e-stop is idempotent: repeat to survive a lossy link
                 p.put(encode(msg))
                 await asyncio.sleep(0.05)
+                bridges = await bus.query(
+                    f"{Topics(G.ns).prefix}/node/bridge/*", NodeStatus, timeout=0.5
+                )
+                total = len(bridges)
+                confirmed = sum(1 for b in bridges if b.info.get("latched") == want)
+                if total and confirmed == total:
+                    break
+            return confirmed, total
         finally:
             transport.close()
 
-    run_async(main)
+    confirmed, total = run_async(main)
+    what = "e-stop released" if release else "E-STOP ENGAGED"
+    if not confirmed:
+        fail(
+            f"{what} was sent, but no bridge confirmed it ({total} answered in namespace "
+            f"{G.ns!r}): check that the vehicle is stopped",
+            code=1,
+        )
     typer.echo(
-        "e-stop released"
-        if release
-        else "E-STOP ENGAGED (latched; release with `damn estop --release`)"
+        f"{what}: {confirmed} of {total} bridges confirmed"
+        + ("" if release else " (latched; release with `damn estop --release`)")
     )
+    if confirmed < total:
+        raise typer.Exit(1)
 
 
 mode_app = typer.Typer(

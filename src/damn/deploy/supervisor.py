@@ -149,6 +149,7 @@ class Supervisor:
     def env_for(self, spec: ProcessSpec) -> dict[str, str]:
         env = dict(os.environ)
         env.update(
+            DAMN_SUPERVISOR_PID=str(os.getpid()),  # children end when this process dies
             DAMN_ZENOH=self.child_settings().to_env(),
             DAMN_NS=self.dep.namespace,
             DAMN_SIM_TIME="1" if self.dep.sim_time else "0",
