@@ -232,6 +232,30 @@ async def test_crashing_process_is_restarted_by_policy(tmp_path: Path) -> None:
     assert all(c.pid is None for c in sup.children.values())
 
 
+async def test_restart_count_starts_over_after_a_healthy_period(tmp_path: Path) -> None:
+    """A process that crashes only after running a healthy while is restarted every time:
+    the limit counts crashes since the last healthy period, not over all time."""
+    from damn.deploy import load_deployment
+    from damn.deploy.supervisor import Supervisor
+
+    path = deployment(
+        tmp_path,
+        extra='[[process]]\nname = "crash"\nentry = "crash.py:Crash"\n'
+        'restart = "on-failure"\nmax_restarts = 2\nbackoff_s = 0.1\nhealthy_s = 0.1\n',
+    )
+    sup = Supervisor(load_deployment(path), log_dir=tmp_path / "logs", echo=None, root=tmp_path)
+    await sup.start()
+    try:
+        child = sup.children["crash"]
+        await wait_for(lambda: child.restarts_total >= 4, timeout=60, what="four restarts")
+        assert child.state in ("running", "restarting")  # never given up on
+        assert any("restart count reset" in e for e in sup.events), sup.events
+        rows = {row["name"]: row for row in sup.ps()}
+        assert int(str(rows["crash"]["restarts"])) >= 4  # ps shows every restart
+    finally:
+        await sup.shutdown()
+
+
 BEHAVIOR_SRC = """
 from damn import TurnBehavior, bump
 

@@ -83,6 +83,9 @@ class ProcessSpec(BaseModel):
     restart: Literal["never", "on-failure", "always"] = "on-failure"
     max_restarts: int = Field(5, ge=0)
     backoff_s: float = Field(0.5, gt=0)
+    healthy_s: float = Field(
+        60.0, gt=0, description="after running this long, the restart count starts over"
+    )
     env: dict[str, str] = Field(default_factory=dict)
     enabled: bool = True
 

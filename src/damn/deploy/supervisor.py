@@ -58,7 +58,8 @@ class Child:
     role: str
     proc: asyncio.subprocess.Process | None = None
     started: float = 0.0
-    restarts: int = 0
+    restarts: int = 0  # since the last healthy period: what max_restarts limits
+    restarts_total: int = 0
     state: str = "pending"  # pending | running | restarting | exited | failed | stopped
     exit_code: int | None = None
     wanted: bool = True
@@ -273,6 +274,13 @@ class Supervisor:
                     if child.state == "restarting" and now >= child.next_start:
                         await self.start_child(child.spec.name)
                     continue
+                if proc.returncode is None and child.restarts and child.state == "running":
+                    if now - child.started >= child.spec.healthy_s:
+                        self._say(
+                            f"{child.spec.name} healthy for {child.spec.healthy_s:g}s: "
+                            f"restart count reset (was {child.restarts})"
+                        )
+                        child.restarts = 0
                 if proc.returncode is None or child.state != "running":
                     continue
                 child.exit_code = proc.returncode
@@ -283,6 +291,7 @@ class Supervisor:
                 if again and child.restarts < child.spec.max_restarts:
                     delay = min(10.0, child.spec.backoff_s * 2**child.restarts)
                     child.restarts += 1
+                    child.restarts_total += 1
                     child.state = "restarting"
                     child.next_start = now + delay
                     child.proc = None
@@ -338,7 +347,7 @@ class Supervisor:
                     "pid": child.pid,
                     "state": child.state,
                     "uptime_s": round(now - child.started, 1) if child.pid else None,
-                    "restarts": child.restarts,
+                    "restarts": child.restarts_total,
                     "exit_code": child.exit_code,
                     "last_vote_age_s": self.vote_ages.get(child.spec.name),
                     "log": str(child.log_path) if child.log_path else None,
