@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from damn.bus import Bus
-from damn.messages import ArbiterReport
+from damn.messages import ArbiterReport, Pose2D, VehicleState, encode
 from damn.settings import ZenohSettings
 from damn.transport import Transport, open_zenoh
 
@@ -202,6 +202,34 @@ async def test_swap_keeps_a_command_every_cycle_and_failed_swap_keeps_old(up: Up
     seq = reports.last().seq
     rep = await reports.wait(lambda r: r.seq > seq + 2, what="reports go on")
     assert statuses(rep)["b1"] == "valid"
+    reports.close()
+
+
+async def test_a_wrong_type_on_a_key_shows_in_ps(up: Up) -> None:
+    """A VehicleState on a vote key: the arbiter is counted degraded, and `damn ps` says
+    so (not only a counter), while it goes on arbitrating."""
+    reports = Collector(up.bus, "damn/sup/report/turn", ArbiterReport)
+    await reports.wait(lambda r: statuses(r) == {"b1": "valid", "b2": "valid"}, what="both valid")
+    pub = up.transport.publisher("damn/sup/votes/turn/b1")
+    state = VehicleState(stamp_ns=1, pose=Pose2D(x=0.0, y=0.0, theta=0.0), speed=0.0, curvature=0.0)
+    loop = asyncio.get_running_loop()
+    end = loop.time() + 30
+    rows: dict[str, dict[str, object]] = {}
+    while loop.time() < end:
+        pub.put(encode(state))
+        rows = await asyncio.to_thread(up.ps)
+        if str(rows["turn"]["health"]).startswith("degraded"):
+            break
+        await asyncio.sleep(0.5)
+    assert rows["turn"]["health"] == (
+        "degraded: VehicleState on damn/sup/votes/turn/b1 (expects TurnVotes)"
+    ), rows["turn"]
+    assert rows["b1"]["health"] == "ok"
+    r = await asyncio.to_thread(up.damn, "ps")
+    assert "degraded: VehicleState" in r.stdout
+    seq = reports.last().seq
+    rep = await reports.wait(lambda r: r.seq > seq + 2, what="reports go on")
+    assert statuses(rep) == {"b1": "valid", "b2": "valid"}
     reports.close()
 
 

@@ -15,7 +15,7 @@ from collections.abc import AsyncIterator, Callable, Hashable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
-from damn.messages import Codec, Message, WireError
+from damn.messages import MESSAGE_TYPES, Codec, Message, WireError, peek_type
 from damn.transport.base import Delivery, Kind, RawSubscription, Transport
 
 M = TypeVar("M", bound=Message)
@@ -32,8 +32,21 @@ class Statistics:
     bytes_in: int = 0
     bytes_out: int = 0
     decode_errors: Counter[str] = field(default_factory=Counter)
+    wrong_type: int = 0
+    """Samples of another damn message type than the one their key carries."""
+    degraded: str = ""
+    """Why this process is degraded (the latest wrong-type sample), or empty."""
     _last_log: float = 0.0
     _suppressed: int = 0
+
+    def wrong(self, key: str, got: str, expected: str) -> None:
+        """A sample of message type ``got`` arrived on ``key``, which carries ``expected``:
+        the process is degraded (it is shown in its status and in ``damn ps``)."""
+        self.wrong_type += 1
+        first = not self.degraded
+        self.degraded = f"{got} on {key} (expects {expected})"
+        if first:
+            log.error("wrong message type on %s: %s, expected %s", key, got, expected)
 
     def bad(self, key: str, err: WireError, log_interval_s: float = 2.0) -> None:
         """Count a dropped payload; log at most once per ``log_interval_s``."""
@@ -57,6 +70,8 @@ class Statistics:
             "decode_errors": sum(self.decode_errors.values()),
         }
         d.update({f"decode_errors.{k}": v for k, v in sorted(self.decode_errors.items())})
+        if self.wrong_type:
+            d["wrong_type"] = self.wrong_type
         return d
 
 
@@ -94,6 +109,10 @@ class Subscription(Generic[M]):
     ) -> None:
         self.keyexpr = keyexpr
         self._codec: Codec[M] = Codec(type_)
+        # The message types this key may carry (for telling a wrong-type sample apart).
+        args = getattr(type_, "__args__", None)
+        members = args if args else (type_,)
+        self._expected = {t.__name__ for t in members if isinstance(t, type)}
         self._raw: RawSubscription = bus.transport.subscribe(
             keyexpr, delivery=delivery, capacity=capacity
         )
@@ -106,8 +125,15 @@ class Subscription(Generic[M]):
         try:
             return self._codec.decode(data)
         except WireError as e:
-            self._stats.bad(key, e)
+            self._refused(key, data, e)
             return None
+
+    def _refused(self, key: str, data: bytes, e: WireError) -> None:
+        self._stats.bad(key, e)
+        if e.reason == "schema" and self._expected:
+            got = peek_type(data)
+            if got in MESSAGE_TYPES and got not in self._expected:
+                self._stats.wrong(key, got, "/".join(sorted(self._expected)))
 
     async def recv(self) -> tuple[str, M]:
         """Wait for the next good message; bad ones are counted and skipped."""
@@ -133,7 +159,7 @@ class Subscription(Generic[M]):
             try:
                 out.append((key, decode(data)))
             except WireError as e:
-                stats.bad(key, e)
+                self._refused(key, data, e)
         stats.msgs_in += len(raw)
         stats.bytes_in += nbytes
         return out

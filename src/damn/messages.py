@@ -671,6 +671,22 @@ def vote_instance(data: bytes) -> str:
     return _PEEK_VOTE.decode(data).header.instance
 
 
+class _TypeOnly(msgspec.Struct):
+    type: Any = None
+
+
+_TYPE_DECODER = msgspec.msgpack.Decoder(_TypeOnly)
+
+
+def peek_type(data: bytes | bytearray | memoryview) -> str | None:
+    """The ``type`` tag of a payload, if it is a map with a string one (else None)."""
+    try:
+        t = _TYPE_DECODER.decode(data).type
+    except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+        return None
+    return t if isinstance(t, str) else None
+
+
 class _VersionOnly(msgspec.Struct):
     v: Any = None
 

@@ -132,7 +132,7 @@ class Node:
             pid=os.getpid(),
             started_ns=self.started_ns,
             stats=stats,
-            info=self.info(),
+            info={**self.info(), "health": self.health()},
         )
 
     # ------------------------------------------------------------------ hooks
@@ -140,6 +140,11 @@ class Node:
     def info(self) -> dict[str, str]:
         """Extra key/values for this node's status (override to add)."""
         return {}
+
+    def health(self) -> str:
+        """``ok``, or ``degraded: <why>`` (e.g. a message of the wrong type on a key)."""
+        why = self.stats.degraded
+        return f"degraded: {why}" if why else "ok"
 
     def wiring(self) -> Wiring:
         """What this node publishes and subscribes, from its configuration alone

@@ -160,6 +160,7 @@ class ArbiterNode(Node):
         self._weights: list[Subscription[Any]] = []
         for store in self.stores:
             store.on_bad = self.bus.stats.bad
+            store.on_wrong = self.bus.stats.wrong
             self._votes.append(
                 self.bus.subscribe(
                     t.votes_all(store.arbiter), store.vote_type, capacity=self.capacity

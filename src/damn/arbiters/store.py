@@ -46,7 +46,7 @@ import msgspec
 
 from damn.clock import NS
 from damn.geometry import angle_diff
-from damn.messages import Codec, Message, Pose2D, WeightTable, WireError
+from damn.messages import MESSAGE_TYPES, Codec, Message, Pose2D, WeightTable, WireError, peek_type
 from damn.topics import check_name
 
 V = TypeVar("V", bound=Message)
@@ -121,6 +121,7 @@ class VoteStore(Generic[V]):
         self.rules = rules or Rules()
         self.space_check = space_check
         self.on_bad = on_bad
+        self.on_wrong: Callable[[str, str, str], None] | None = None  # (key, got, expected)
         self._codec: Codec[V] = Codec(vote_type)
         self.kept: dict[str, Kept] = {}
         self.departed: dict[str, int] = {}  # behavior -> when its token went away (ns)
@@ -186,6 +187,10 @@ class VoteStore(Generic[V]):
             self.refused[e.reason] += 1
             if self.on_bad is not None:
                 self.on_bad(key, e)
+            if e.reason == "schema" and self.on_wrong is not None:
+                got = peek_type(data)
+                if got in MESSAGE_TYPES and got != self.vote_type.__name__:
+                    self.on_wrong(key, got, self.vote_type.__name__)
             return None
 
     def _refuse(self, reason: StoreReason) -> StoreReason:

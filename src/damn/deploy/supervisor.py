@@ -102,6 +102,7 @@ class Supervisor:
         self._done = asyncio.Event()
         self.vote_ages: dict[str, float] = {}
         self.reports: dict[str, ArbiterReport] = {}  # latest report per arbiter
+        self.health: dict[str, str] = {}  # process -> "ok" or "degraded: ..." (its status)
         self._bg: list[asyncio.Task[Any]] = []
         self.on_line: Callable[[str, str], None] | None = None
         self.events: list[str] = []  # what the supervisor said (restarts, swaps, ...)
@@ -258,6 +259,7 @@ class Supervisor:
         self.bus = Bus(self.transport)
         self.transport.queryable(ctl_key(self.topics, self.host), self._control)
         self._bg.append(asyncio.ensure_future(self._watch_reports()))
+        self._bg.append(asyncio.ensure_future(self._watch_health()))
         self._bg.append(asyncio.ensure_future(self._hold_estop()))
         for spec in self.dep.processes_on(self.host):
             self.children[spec.name] = Child(spec=spec, role=self._role_of(spec))
@@ -318,6 +320,19 @@ class Supervisor:
             for b in rep.behaviors:
                 self.vote_ages[b.name] = b.age_s
 
+    async def _watch_health(self, every_s: float = 2.0) -> None:
+        """Ask every process for its status now and then: ``damn ps`` shows its health."""
+        assert self.bus is not None
+        while True:
+            await asyncio.sleep(every_s)
+            statuses = await self.bus.query(
+                f"{self.topics.prefix}/node/*/*", NodeStatus, timeout=1.0
+            )
+            pids = {c.pid: c.spec.name for c in self.children.values() if c.pid is not None}
+            for st in statuses:
+                if pids.get(st.pid) == st.name:
+                    self.health[st.name] = st.info.get("health", "ok")
+
     async def _hold_estop(self) -> None:
         """Remember the latest e-stop and answer it on ``estop/state`` for late bridges."""
         assert self.bus is not None and self.transport is not None
@@ -350,6 +365,7 @@ class Supervisor:
                     "restarts": child.restarts_total,
                     "exit_code": child.exit_code,
                     "last_vote_age_s": self.vote_ages.get(child.spec.name),
+                    "health": self.health.get(child.spec.name, "-") if child.pid else "-",
                     "log": str(child.log_path) if child.log_path else None,
                 }
             )
@@ -589,14 +605,14 @@ def format_ps(rows: list[dict[str, Any]]) -> str:
     w = max([4, *(len(str(r["name"])) for r in rows)])
     lines = [
         f"{'NAME':<{w}} {'ROLE':<9} {'HOST':<10} {'PID':>7} {'STATE':<10} {'UPTIME':>7} "
-        f"{'RESTARTS':>8} {'VOTE AGE':>8}"
+        f"{'RESTARTS':>8} {'VOTE AGE':>8} HEALTH"
     ]
     for r in rows:
         up_s = f"{r['uptime_s']:.0f}s" if r["uptime_s"] is not None else "-"
         age = f"{r['last_vote_age_s']:.2f}s" if r["last_vote_age_s"] is not None else "-"
         lines.append(
             f"{r['name']:<{w}} {r['role']:<9} {r['host']:<10} {r['pid'] or '-':>7} "
-            f"{r['state']:<10} {up_s:>7} {r['restarts']:>8} {age:>8}"
+            f"{r['state']:<10} {up_s:>7} {r['restarts']:>8} {age:>8} {r.get('health', '-')}"
         )
     return "\n".join(lines)
 
