@@ -189,3 +189,86 @@ def rover_log(path: Path) -> list[dict[str, Any]]:
         with contextlib.suppress(json.JSONDecodeError):
             out.append(json.loads(line))
     return out
+
+
+def processes_with(marker: str) -> list[int]:
+    """Pids of live processes whose environment carries ``marker`` (e.g. a test's own
+    ``DAMN_RUN_DIR``): what a test started, directly or through a supervisor."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            env = Path(f"/proc/{entry}/environ").read_bytes()
+            state = Path(f"/proc/{entry}/stat").read_text().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if marker.encode() in env and state != "Z":
+            pids.append(int(entry))
+    return pids
+
+
+@dataclass
+class Up:
+    """A `damn up` of one deployment, and a bus on its hub."""
+
+    proc: subprocess.Popen[bytes]
+    env: dict[str, str]
+    log_path: Path
+    transport: Transport
+    bus: Bus
+    ns: str
+
+    def damn(self, *args: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
+        """Run the `damn` command against this deployment (its namespace, run dir)."""
+        return subprocess.run(
+            [sys.executable, "-m", "damn", "--ns", self.ns, *args],
+            capture_output=True,
+            text=True,
+            env=self.env,
+            cwd=ROOT,
+            timeout=timeout,
+        )
+
+    def ps(self) -> dict[str, dict[str, Any]]:
+        r = self.damn("ps", "--json")
+        assert r.returncode == 0, r.stderr
+        return {row["name"]: row for row in json.loads(r.stdout)}
+
+
+@contextlib.asynccontextmanager
+async def damn_up(path: Path, tmp: Path, ns: str, *args: str) -> AsyncIterator[Up]:
+    """`damn up PATH` in its own session (run dir and logs in ``tmp``), until it wrote its
+    run file; a bus on its hub. Ended (its process group) on exit if still running."""
+    env = dict(os.environ, DAMN_RUN_DIR=str(tmp / "run"), PYTHONUNBUFFERED="1")
+    env.pop("DAMN_ZENOH", None)
+    log_path = tmp / "up.log"
+    log = log_path.open("wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "damn", "up", str(path), "--logs", str(tmp / "logs"), *args],
+        env=env,
+        cwd=ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    run_file = tmp / "run" / f"{ns}.json"
+    for _ in range(400):
+        if run_file.exists():
+            break
+        await asyncio.sleep(0.05)
+    assert run_file.exists(), log_path.read_text()
+    hub = json.loads(run_file.read_text())["hub"]
+    transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[hub]))
+    try:
+        yield Up(proc, env, log_path, transport, Bus(transport), ns)
+    finally:
+        transport.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        log.close()

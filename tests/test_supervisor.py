@@ -5,22 +5,15 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import signal
-import subprocess
-import sys
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from damn.bus import Bus
 from damn.messages import ArbiterReport, Pose2D, VehicleState, encode
-from damn.settings import ZenohSettings
-from damn.transport import Transport, open_zenoh
 
 from .conftest import wait_for
-from .harness import Collector, statuses
+from .harness import Collector, Up, damn_up, statuses
 
 pytestmark = pytest.mark.integration
 
@@ -71,75 +64,10 @@ params = {{ desired = 0.0, rate_hz = 20 }}
     return path
 
 
-@dataclass
-class Up:
-    proc: subprocess.Popen[bytes]
-    env: dict[str, str]
-    log_path: Path
-    transport: Transport
-    bus: Bus
-
-    def damn(self, *args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "damn", "--ns", "sup", *args],
-            capture_output=True,
-            text=True,
-            env=self.env,
-            cwd=ROOT,
-            timeout=timeout,
-        )
-
-    def ps(self) -> dict[str, dict[str, object]]:
-        r = self.damn("ps", "--json")
-        assert r.returncode == 0, r.stderr
-        return {row["name"]: row for row in json.loads(r.stdout)}
-
-
 @pytest.fixture
 async def up(tmp_path: Path) -> AsyncIterator[Up]:
-    env = dict(os.environ, DAMN_RUN_DIR=str(tmp_path / "run"), PYTHONUNBUFFERED="1")
-    env.pop("DAMN_ZENOH", None)
-    path = deployment(tmp_path)
-    log = (tmp_path / "up.log").open("wb")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "damn",
-            "up",
-            str(path),
-            "--logs",
-            str(tmp_path / "logs"),
-            "--status-every",
-            "0.5",
-        ],
-        env=env,
-        cwd=ROOT,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    run_file = tmp_path / "run" / "sup.json"
-    for _ in range(300):
-        if run_file.exists():
-            break
-        await asyncio.sleep(0.05)
-    assert run_file.exists(), (tmp_path / "up.log").read_text()
-    hub = json.loads(run_file.read_text())["hub"]
-    transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[hub]))
-    u = Up(proc, env, tmp_path / "up.log", transport, Bus(transport))
-    try:
+    async with damn_up(deployment(tmp_path), tmp_path, "sup", "--status-every", "0.5") as u:
         yield u
-    finally:
-        transport.close()
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        log.close()
 
 
 def alive(pid: int) -> bool:

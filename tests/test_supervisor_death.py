@@ -21,7 +21,7 @@ import pytest
 
 from damn.messages import DriveCommand
 
-from .harness import Collector, open_cluster
+from .harness import Collector, open_cluster, processes_with
 
 pytestmark = pytest.mark.integration
 
@@ -64,21 +64,6 @@ params = {{ speed = 1.0, max_speed = 1.5 }}
     path = d / "dead.toml"
     path.write_text(text)
     return path
-
-
-def ours(marker: str) -> list[int]:
-    """Live processes whose environment carries ``marker`` (this test's run dir)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                env = Path(f"/proc/{entry}/environ").read_bytes()
-                state = Path(f"/proc/{entry}/stat").read_text().split(")")[-1].split()[0]
-            except OSError:
-                continue
-            if marker.encode() in env and state != "Z":
-                out.append(int(entry))
-    return out
 
 
 def damn(env: dict[str, str], port: int, *args: str) -> subprocess.CompletedProcess[str]:
@@ -135,7 +120,7 @@ async def test_a_killed_supervisor_stops_the_vehicle_and_leaves_no_process(
             assert r.returncode == 2 and "already running" in r.stderr, r.stderr
             assert f"supervisor pid {up.pid}" in r.stderr
 
-            children = [p for p in ours(run_dir) if p != up.pid]
+            children = [p for p in processes_with(run_dir) if p != up.pid]
             assert len(children) >= 5, children
             mark = len(hw.messages)
             os.kill(up.pid, signal.SIGKILL)  # the supervisor only, not its children
@@ -143,11 +128,11 @@ async def test_a_killed_supervisor_stops_the_vehicle_and_leaves_no_process(
             await hw.wait(lambda m: m.speed == 0.0, timeout=10, what="a stop")
             first_stop = next(i for i, m in enumerate(hw.messages) if i >= mark and m.speed == 0.0)
             for _ in range(100):  # every child ends by itself
-                if not ours(run_dir):
+                if not processes_with(run_dir):
                     break
                 await asyncio.sleep(0.1)
-            assert ours(run_dir) == [], [
-                Path(f"/proc/{p}/cmdline").read_bytes() for p in ours(run_dir)
+            assert processes_with(run_dir) == [], [
+                Path(f"/proc/{p}/cmdline").read_bytes() for p in processes_with(run_dir)
             ]
             after = hw.messages[first_stop:]
             assert all(m.speed == 0.0 for m in after), after  # nothing moved it afterwards
@@ -159,6 +144,6 @@ async def test_a_killed_supervisor_stops_the_vehicle_and_leaves_no_process(
             if up.poll() is None:
                 os.killpg(up.pid, signal.SIGKILL)
                 up.wait()
-            for pid in ours(run_dir):  # only if the test failed: never leave them
+            for pid in processes_with(run_dir):  # only if the test failed: never leave them
                 os.kill(pid, signal.SIGKILL)
             log.close()

@@ -13,22 +13,15 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
-import os
-import signal
-import subprocess
-import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from damn.bus import Bus
 from damn.messages import ArbiterReport, DriveCommand, NodeStatus
-from damn.settings import ZenohSettings
-from damn.transport import open_zenoh
 
-from .harness import Collector, statuses
+from .harness import Collector, Up, damn_up, processes_with, statuses
 
 pytestmark = pytest.mark.integration
 
@@ -46,111 +39,43 @@ def mission(tmp: Path) -> Path:
     return d / "demo.toml"
 
 
-def ours(marker: str) -> list[int]:
-    """Pids of live processes whose environment carries ``marker`` (this test's run dir)."""
-    pids = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            env = Path(f"/proc/{entry}/environ").read_bytes()
-            state = Path(f"/proc/{entry}/stat").read_text().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        if marker.encode() in env and state != "Z":
-            pids.append(int(entry))
-    return pids
-
-
-class Mission:
-    def __init__(self, proc: subprocess.Popen[bytes], env: dict[str, str], bus: Bus) -> None:
-        self.proc, self.env, self.bus = proc, env, bus
-
-    def damn(self, *args: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "damn", "--ns", "demo", *args],
-            capture_output=True,
-            text=True,
-            env=self.env,
-            cwd=ROOT,
-            timeout=timeout,
-        )
-
-    async def swap(self, *args: str) -> tuple[int, dict[str, Any], str]:
-        r = await asyncio.to_thread(self.damn, "swap", *args, "--json")
-        out = json.loads(r.stdout) if r.returncode == 0 else {}
-        return r.returncode, out, r.stderr
+async def swap(up: Up, *args: str) -> tuple[int, dict[str, Any], str]:
+    """`damn swap ARGS --json`: exit code, the result, stderr."""
+    r = await asyncio.to_thread(up.damn, "swap", *args, "--json")
+    out = json.loads(r.stdout) if r.returncode == 0 else {}
+    return r.returncode, out, r.stderr
 
 
 @pytest.fixture
-async def demo(tmp_path: Path) -> AsyncIterator[Mission]:
-    run_dir = tmp_path / "run"
-    env = dict(os.environ, DAMN_RUN_DIR=str(run_dir), PYTHONUNBUFFERED="1")
-    env.pop("DAMN_ZENOH", None)
-    log = (tmp_path / "up.log").open("wb")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "damn",
-            "up",
-            str(mission(tmp_path)),
-            "--logs",
-            str(tmp_path / "logs"),
-        ],
-        env=env,
-        cwd=ROOT,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    run_file = run_dir / "demo.json"
-    for _ in range(400):
-        if run_file.exists():
-            break
-        await asyncio.sleep(0.05)
-    assert run_file.exists(), (tmp_path / "up.log").read_text()
-    hub = json.loads(run_file.read_text())["hub"]
-    transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[hub]))
-    m = Mission(proc, env, Bus(transport))
-    try:
-        yield m
-    finally:
-        transport.close()
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        log.close()
+async def demo(tmp_path: Path) -> AsyncIterator[Up]:
+    async with damn_up(mission(tmp_path), tmp_path, "demo") as up:
+        yield up
 
 
-async def down_leaves_nothing(demo: Mission, tmp_path: Path) -> None:
+async def down_leaves_nothing(demo: Up, tmp_path: Path) -> None:
     """`damn down`, then no process of this deployment is left."""
     r = await asyncio.to_thread(demo.damn, "down")
     assert r.returncode == 0, r.stderr
     await asyncio.to_thread(demo.proc.wait, 30)
     for _ in range(100):
-        if not ours(str(tmp_path / "run")):
+        if not processes_with(str(tmp_path / "run")):
             break
         await asyncio.sleep(0.1)
-    assert ours(str(tmp_path / "run")) == []
+    assert processes_with(str(tmp_path / "run")) == []
 
 
 def window(reports: Collector, first: int, last: int) -> list[ArbiterReport]:
     return [r for r in reports.messages if first < r.seq <= last]
 
 
-async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_path: Path) -> None:
+async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Up, tmp_path: Path) -> None:
     reports = Collector(demo.bus, "damn/demo/report/turn", ArbiterReport)
     await reports.wait(lambda r: statuses(r).get("avoid") == "valid", timeout=60, what="avoid")
     old_pid = json.loads(demo.damn("ps", "--json").stdout)
 
     # 1. The README's example: only safe_distance changes, the space stays the arbiter's.
     mark = reports.last().seq
-    code, r, err = await demo.swap("avoid", "--params", '{"safe_distance": 4}')
+    code, r, err = await swap(demo, "avoid", "--params", '{"safe_distance": 4}')
     assert code == 0, err
     assert r["params"]["safe_distance"] == 4 and r["params"]["max_curvature"] == 0.5
     assert r["cycles"] > 0 and r["handover_cycle"] is not None
@@ -161,8 +86,8 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     # 2. Parameters that replace all of them: the new avoid votes over the default space
     #    (+-0.125 1/m), not the arbiter's (+-0.5). It never counts; the old one does throughout.
     mark = reports.last().seq
-    code, _, err = await demo.swap(
-        "avoid", "--params", '{"safe_distance": 4}', "--replace-params", "--timeout", "4"
+    code, _, err = await swap(
+        demo, "avoid", "--params", '{"safe_distance": 4}', "--replace-params", "--timeout", "4"
     )
     assert code == 1 and "old one keeps running" in err and "=space" in err, err
     seen = window(reports, mark, reports.last().seq)
@@ -172,7 +97,7 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
 
     # 3. A parameter the behavior refuses: the replacement exits, the old one stays.
     mark = reports.last().seq
-    code, _, err = await demo.swap("avoid", "--params", '{"stop_distance": -1}')
+    code, _, err = await swap(demo, "avoid", "--params", '{"stop_distance": -1}')
     assert code == 1 and "exited" in err, err
     seen = window(reports, mark, reports.last().seq)
     assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
@@ -180,8 +105,8 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     # 4. Two swaps of the same behavior at once: one is done, the other refused; one avoid.
     mark = reports.last().seq
     both = await asyncio.gather(
-        demo.swap("avoid", "--params", '{"safe_distance": 5}'),
-        demo.swap("avoid", "--params", '{"safe_distance": 6}'),
+        swap(demo, "avoid", "--params", '{"safe_distance": 5}'),
+        swap(demo, "avoid", "--params", '{"safe_distance": 6}'),
     )
     codes = sorted(code for code, _, _ in both)
     assert codes == [0, 1], both
@@ -191,7 +116,7 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     rows = {row["name"]: row for row in json.loads(demo.damn("ps", "--json").stdout)}
     avoid_pids = [
         p
-        for p in ours(str(tmp_path / "run"))
+        for p in processes_with(str(tmp_path / "run"))
         if b"--name\x00avoid\x00" in Path(f"/proc/{p}/cmdline").read_bytes()
     ]
     assert avoid_pids == [rows["avoid"]["pid"]], (avoid_pids, rows["avoid"])
@@ -201,11 +126,11 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Mission, tmp_p
     await down_leaves_nothing(demo, tmp_path)  # nothing outlives `damn down`
 
 
-async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: Path) -> None:
+async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Up, tmp_path: Path) -> None:
     hw = Collector(demo.bus, "damn/demo/hw/vehicle/cmd", DriveCommand)
     await hw.wait(lambda c: c.speed > 0.5, timeout=60, what="the rover drives")
     mark = len(hw.messages)
-    code, r, err = await demo.swap("arbiter", "--params", '{"rate_hz": 20}')
+    code, r, err = await swap(demo, "arbiter", "--params", '{"rate_hz": 20}')
     assert code == 0, err
     assert r["bridges_following"] == 1 and r["watchdog_stops"] == 0, r
     assert r["params"]["rate_hz"] == 20 and r["params"]["kind"] == "drive"
@@ -218,11 +143,11 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Mission, tmp_path: 
     await down_leaves_nothing(demo, tmp_path)
 
 
-async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Mission, tmp_path: Path) -> None:
+async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Up, tmp_path: Path) -> None:
     hw = Collector(demo.bus, "damn/demo/hw/vehicle/cmd", DriveCommand)
     await hw.wait(lambda c: c.speed > 0.8, timeout=60, what="the rover drives")
     mark = len(hw.messages)
-    code, r, err = await demo.swap("bridge", "--params", '{"max_speed": 1.4}')
+    code, r, err = await swap(demo, "bridge", "--params", '{"max_speed": 1.4}')
     assert code == 0, err
     assert r["mode"] == "driving" and r["watchdog_stops"] == 0, r
     assert r["params"]["max_speed"] == 1.4 and r["params"]["driver"] == "sim"

@@ -25,13 +25,14 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 from damn.bus import Bus
 from damn.deploy.spec import Deployment, ProcessSpec
+from damn.gate import ENV_STANDBY
 from damn.messages import ArbiterReport, EStop, Handover, NodeStatus, encode
 from damn.node import load_entry
 from damn.settings import ZenohSettings
@@ -460,71 +461,44 @@ class Supervisor:
                 "ok": False,
                 "error": f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap",
             }
-        new = Child(spec=spec, role=old.role)
-        new.proc = await self._spawn(new)
-        new.started = time.monotonic()
-        self._inflight.add(new.proc)
-        instance = f"{socket.gethostname()}:{new.proc.pid}"
-        loop = asyncio.get_running_loop()
-        end = loop.time() + timeout
-        counted = None
+        counted: list[str] = []
         seen: set[str] = set()
         reports: list[ArbiterReport] = []
-        try:
-            while loop.time() < end:
-                if new.proc.returncode is not None:
-                    break
-                for _, rep in watch.drain():
-                    reports.append(rep)
-                    for b in [*rep.behaviors, *rep.candidates]:
-                        if b.name == name:
-                            seen.add(f"{b.instance}={b.status}")
-                        if b.name == name and b.instance == instance and b.status == "valid":
-                            counted = counted or rep.arbiter
-                if counted:
-                    break
-                await asyncio.sleep(0.02)
-        except BaseException:  # cancelled mid-swap (shutdown): never leave the new one behind
-            await asyncio.shield(self._terminate(new.proc))
-            raise
-        finally:
-            self._inflight.discard(new.proc)
-        if not counted:
-            exited = new.proc.returncode
-            await self._terminate(new.proc)
-            why = (
-                f"the new process exited with {exited}"
-                if exited is not None
-                else f"no arbiter counted its votes within {timeout:.0f}s "
-                f"(waited for instance {instance}; reports showed {sorted(seen) or 'nothing'})"
+
+        async def counts(_new: Child, instance: str) -> str | None:
+            for _, rep in watch.drain():
+                reports.append(rep)
+                for b in [*rep.behaviors, *rep.candidates]:
+                    if b.name == name:
+                        seen.add(f"{b.instance}={b.status}")
+                    if b.name == name and b.instance == instance and b.status == "valid":
+                        counted.append(rep.arbiter)
+            if counted:
+                return None
+            return (
+                f"no arbiter counted its votes (waited for instance {instance}; "
+                f"reports showed {sorted(seen) or 'nothing'})"
             )
-            tail = _tail(new.log_path, 15) if new.log_path else ""
+
+        new, instance, error = await _replace(self, name, old, spec, timeout, counts, poll_s=0.02)
+        if new is None:
             reports += [rep for _, rep in watch.drain()]
-            return {
-                "ok": False,
-                "error": f"swap of {name!r} failed: {why}; the old one keeps running",
-                "log": tail,
-                **_swap_proof(name, instance, reports),
-            }
-        new.state = "running"
-        self.children[name] = new
-        old.wanted = False
-        if old.proc is not None:
-            await self._terminate(old.proc)
+            return {"ok": False, **error, **_swap_proof(name, instance, reports)}
         # A few more cycles: the old process's departure must not leave the behavior out.
+        loop = asyncio.get_running_loop()
         after = loop.time() + 2.0
         tail_cycles = 0
         while loop.time() < after and tail_cycles < 3:
-            got = [rep for _, rep in watch.drain() if rep.arbiter == counted]
+            got = [rep for _, rep in watch.drain() if rep.arbiter == counted[0]]
             reports += got
             tail_cycles += len(got)
             await asyncio.sleep(0.02)
-        self._say(f"swapped {name}: now pid {new.proc.pid}, counted by {counted}")
+        self._say(f"swapped {name}: now pid {new.pid}, counted by {counted[0]}")
         return {
             "ok": True,
             "name": name,
-            "pid": new.proc.pid,
-            "arbiter": counted,
+            "pid": new.pid,
+            "arbiter": counted[0],
             "entry": spec.entry,
             "params": spec.params,
             **_swap_proof(name, instance, reports),
@@ -680,6 +654,62 @@ async def control(
     return result
 
 
+async def _replace(
+    sup: Supervisor,
+    name: str,
+    old: Child,
+    spec: ProcessSpec,
+    timeout: float,
+    ready: Callable[[Child, str], Awaitable[str | None]],
+    *,
+    env: dict[str, str] | None = None,
+    poll_s: float = 0.05,
+) -> tuple[Child | None, str, dict[str, str]]:
+    """Start ``spec`` beside ``old`` and poll ``ready(new, instance)`` (None: ready; else
+    what it still waits for) until it holds, then adopt the new process and retire the
+    old one. If the new one exits or is not ready within ``timeout`` it is ended and
+    the old one stays. Returns the new child (None on failure), its instance
+    (``host:pid``) and, on failure, ``{"error": ..., "log": ...}``."""
+    new = Child(spec=spec, role=old.role)
+    new.proc = await sup._spawn(new, env)
+    new.started = time.monotonic()
+    sup._inflight.add(new.proc)
+    instance = f"{socket.gethostname()}:{new.proc.pid}"
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    waiting = "it never answered"
+    ok = False
+    try:
+        while loop.time() < end and new.proc.returncode is None:
+            still = await ready(new, instance)
+            if still is None:
+                ok = True
+                break
+            waiting = still
+            await asyncio.sleep(poll_s)
+    except BaseException:  # cancelled mid-swap (shutdown): never leave the new one behind
+        await asyncio.shield(sup._terminate(new.proc))
+        raise
+    finally:
+        sup._inflight.discard(new.proc)
+    if not ok:
+        exited = new.proc.returncode
+        await sup._terminate(new.proc)
+        why = (
+            f"the new process exited with {exited}"
+            if exited is not None
+            else f"{waiting}, within {timeout:.0f}s"
+        )
+        error = f"swap of {name!r} failed: {why}; the old one keeps running"
+        return None, instance, {"error": error, "log": _tail(new.log_path, 15)}
+    new.state = "running"
+    sup.children[name] = new
+    old.wanted = False
+    if old.proc is not None:
+        await sup._terminate(old.proc)
+    return new, instance, {}
+
+
 async def _swap_arbiter_body(
     sup: Supervisor, name: str, old: Child, spec: ProcessSpec, timeout: float
 ) -> dict[str, Any]:
@@ -687,59 +717,26 @@ async def _swap_arbiter_body(
     that followed the old one follows the new one from its first command (the
     ``instance`` field); then the old one goes. The bridges' watchdog never fires."""
     assert sup.bus is not None
-    host = socket.gethostname()
-    old_instance = f"{host}:{old.pid}"
+    bus = sup.bus
+    old_instance = f"{socket.gethostname()}:{old.pid}"
     before = {b.pid: b for b in await sup._bridges()}
     followers = [b.pid for b in before.values() if b.info.get("following_instance") == old_instance]
-    new = Child(spec=spec, role=old.role)
-    new.proc = await sup._spawn(new)
-    new.started = time.monotonic()
-    sup._inflight.add(new.proc)
-    instance = f"{host}:{new.proc.pid}"
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    done = False
-    status: dict[str, str] = {}
-    try:
-        while loop.time() < end and new.proc.returncode is None:
-            mine = [
-                st
-                for st in await sup.bus.query(
-                    f"{sup.topics.prefix}/node/arbiter/{name}", NodeStatus, timeout=1.0
-                )
-                if st.pid == new.proc.pid
-            ]
-            status = mine[0].info if mine else {}
-            bridges = {b.pid: b for b in await sup._bridges()}
-            switched = all(
-                bridges[p].info.get("following_instance") == instance
-                for p in followers
-                if p in bridges
-            )
-            if int(status.get("commands", "0")) > 0 and switched:
-                done = True
-                break
-            await asyncio.sleep(0.05)
-    except BaseException:
-        await asyncio.shield(sup._terminate(new.proc))
-        raise
-    finally:
-        sup._inflight.discard(new.proc)
-    if not done:
-        exited = new.proc.returncode
-        await sup._terminate(new.proc)
-        why = (
-            f"the new process exited with {exited}"
-            if exited is not None
-            else f"the new arbiter published {status.get('commands', 'no')} commands and the "
-            f"bridges did not follow it within {timeout:.0f}s"
+
+    async def followed(new: Child, instance: str) -> str | None:
+        key = f"{sup.topics.prefix}/node/arbiter/{name}"
+        mine = [st for st in await bus.query(key, NodeStatus, timeout=1.0) if st.pid == new.pid]
+        commands = int(mine[0].info.get("commands", "0")) if mine else 0
+        bridges = {b.pid: b for b in await sup._bridges()}
+        switched = all(
+            bridges[p].info.get("following_instance") == instance for p in followers if p in bridges
         )
-        return {"ok": False, "error": f"swap of {name!r} failed: {why}; the old one keeps running"}
-    new.state = "running"
-    sup.children[name] = new
-    old.wanted = False
-    if old.proc is not None:
-        await sup._terminate(old.proc)
+        if commands > 0 and switched:
+            return None
+        return f"the new arbiter published {commands} commands and the bridges did not follow it"
+
+    new, _instance, error = await _replace(sup, name, old, spec, timeout, followed)
+    if new is None:
+        return {"ok": False, **error}
     after = {b.pid: b for b in await sup._bridges()}
     stops = sum(
         int(after[p].info.get("stops_by_watchdog", "0"))
@@ -747,11 +744,11 @@ async def _swap_arbiter_body(
         for p in after
         if p in before
     )
-    sup._say(f"swapped arbiter {name}: now pid {new.proc.pid}")
+    sup._say(f"swapped arbiter {name}: now pid {new.pid}")
     return {
         "ok": True,
         "name": name,
-        "pid": new.proc.pid,
+        "pid": new.pid,
         "arbiter": name,
         "entry": spec.entry,
         "params": spec.params,
@@ -768,7 +765,6 @@ async def _swap_bridge_body(
     from the measured motion, and makes the old one stop sending without a last stop
     command; then the old one goes. The actuator gets a command every cycle."""
     assert sup.bus is not None
-    host = socket.gethostname()
 
     async def status_of(pid: int | None) -> dict[str, str]:
         for st in await sup._bridges():
@@ -777,57 +773,39 @@ async def _swap_bridge_body(
         return {}
 
     before = await status_of(old.pid)
-    new = Child(spec=spec, role=old.role)
-    new.proc = await sup._spawn(new, {"DAMN_STANDBY": "1"})
-    new.started = time.monotonic()
-    sup._inflight.add(new.proc)
-    instance = f"{host}:{new.proc.pid}"
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    ready = driving = False
-    info: dict[str, str] = {}
     pub = sup.bus.publisher(sup.topics.handover("bridge", name), Handover, kind="command")
-    try:
-        while loop.time() < end and new.proc.returncode is None:
-            info = await status_of(new.proc.pid)
-            if ready and info.get("standby") == "0":
-                driving = True
-                break
-            fed = int(info.get("commands", "0")) > 0 or before.get("mode") != "driving"
-            if info.get("standby") == "1" and fed and int(info.get("states", "0")) > 0:
-                ready = True  # (again, until it is seen: a message may race the subscription)
-                pub.publish(
-                    Handover(role="bridge", name=name, instance=instance, stamp_ns=time.time_ns())
-                )
-            await asyncio.sleep(0.05)
-    except BaseException:
-        await asyncio.shield(sup._terminate(new.proc))
-        raise
-    finally:
-        sup._inflight.discard(new.proc)
-        pub.close()
-    if not driving:
-        exited = new.proc.returncode
-        await sup._terminate(new.proc)
-        why = (
-            f"the new process exited with {exited}"
-            if exited is not None
-            else f"the new bridge never became ready within {timeout:.0f}s "
-            f"(standby {info.get('standby')}, commands {info.get('commands')}, "
-            f"states {info.get('states')})"
+    handed = False
+
+    async def driving(new: Child, instance: str) -> str | None:
+        nonlocal handed
+        info = await status_of(new.pid)
+        if handed and info.get("standby") == "0":
+            return None
+        fed = int(info.get("commands", "0")) > 0 or before.get("mode") != "driving"
+        if info.get("standby") == "1" and fed and int(info.get("states", "0")) > 0:
+            handed = True  # (again, until it is seen: a message may race the subscription)
+            pub.publish(
+                Handover(role="bridge", name=name, instance=instance, stamp_ns=time.time_ns())
+            )
+        return (
+            f"the new bridge never became ready (standby {info.get('standby')}, "
+            f"commands {info.get('commands')}, states {info.get('states')})"
         )
-        return {"ok": False, "error": f"swap of {name!r} failed: {why}; the old one keeps running"}
-    new.state = "running"
-    sup.children[name] = new
-    old.wanted = False
-    if old.proc is not None:
-        await sup._terminate(old.proc)
-    after = await status_of(new.proc.pid)
-    sup._say(f"swapped bridge {name}: now pid {new.proc.pid}")
+
+    try:
+        new, _instance, error = await _replace(
+            sup, name, old, spec, timeout, driving, env={ENV_STANDBY: "1"}
+        )
+    finally:
+        pub.close()
+    if new is None:
+        return {"ok": False, **error}
+    after = await status_of(new.pid)
+    sup._say(f"swapped bridge {name}: now pid {new.pid}")
     return {
         "ok": True,
         "name": name,
-        "pid": new.proc.pid,
+        "pid": new.pid,
         "entry": spec.entry,
         "params": spec.params,
         "mode": after.get("mode"),
