@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import subprocess
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -131,6 +133,31 @@ async def test_swap_keeps_a_command_every_cycle_and_failed_swap_keeps_old(up: Up
     rep = await reports.wait(lambda r: r.seq > seq + 2, what="reports go on")
     assert statuses(rep)["b1"] == "valid"
     reports.close()
+
+
+async def test_commands_find_the_local_deployment_without_ns_or_connect(up: Up) -> None:
+    """The README's sequence: `damn up FILE`, then `damn ps`, `damn nodes`, `damn echo`
+    with neither --ns nor --connect find the one deployment running on this machine."""
+
+    def plain(*args: str) -> subprocess.CompletedProcess[str]:
+        env = {k: v for k, v in up.env.items() if k != "DAMN_NS"}
+        return subprocess.run(
+            [sys.executable, "-m", "damn", *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+            timeout=60,
+        )
+
+    r = await asyncio.to_thread(plain, "ps", "--json")
+    assert r.returncode == 0, r.stderr
+    assert {row["name"] for row in json.loads(r.stdout)} == {"turn", "b1", "b2"}
+    r = await asyncio.to_thread(plain, "nodes", "--json")
+    assert r.returncode == 0, r.stderr
+    assert {"turn", "b1", "b2"} <= {row["name"] for row in json.loads(r.stdout)}, r.stdout
+    r = await asyncio.to_thread(plain, "echo", "damn/sup/report/turn", "--count", "1")
+    assert r.returncode == 0 and '"ArbiterReport"' in r.stdout, (r.stdout, r.stderr)
 
 
 async def test_a_wrong_type_on_a_key_shows_in_ps(up: Up) -> None:

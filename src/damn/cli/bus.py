@@ -46,7 +46,7 @@ def echo(
     from damn.transport import open_zenoh
 
     async def main() -> None:
-        transport = open_zenoh(settings())
+        transport = open_zenoh(client_settings())
         try:
             sub = transport.subscribe(keyexpr, capacity=100_000)
             seen = 0
@@ -104,7 +104,7 @@ def pub(
     data = encode(msg)
 
     async def main() -> None:
-        transport = open_zenoh(settings())
+        transport = open_zenoh(client_settings())
         try:
             p = transport.publisher(key)
             await asyncio.sleep(delay)
@@ -133,7 +133,7 @@ def nodes(
     codec: Codec[NodeStatus] = Codec(NodeStatus)
 
     async def main() -> list[dict[str, Any]]:
-        transport = open_zenoh(settings())
+        transport = open_zenoh(client_settings())
         try:
             await asyncio.sleep(min(0.5, timeout))  # let discovery run
             alive = await transport.alive(f"{topics.prefix}/alive/**", timeout=timeout)

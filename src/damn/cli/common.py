@@ -61,7 +61,12 @@ def _main(
         bool, typer.Option("--no-multicast", help="Turn multicast scouting off.")
     ] = False,
     ns: Annotated[
-        str | None, typer.Option("--ns", help="Namespace (default: DAMN_NS or 'default').")
+        str | None,
+        typer.Option(
+            "--ns",
+            help="Namespace (default: DAMN_NS, else the one deployment running here, else "
+            "'default').",
+        ),
     ] = None,
 ) -> None:
     base = ZenohSettings.from_env()
@@ -76,10 +81,19 @@ def _main(
         update["multicast_scouting"] = False
     try:
         G.settings = ZenohSettings.model_validate({**base.model_dump(), **update})
-        G.ns = ns or os.environ.get("DAMN_NS", "default")
+        G.ns = ns or os.environ.get("DAMN_NS") or _local_namespace() or "default"
         Topics(G.ns)
     except ValueError as e:
         fail(str(e))
+
+
+def _local_namespace() -> str | None:
+    """The namespace of the one deployment `damn up` runs on this machine, if exactly one
+    does (so `damn ps` after `damn up deployments/demo.toml` finds ``demo``)."""
+    from damn.deploy.supervisor import running_namespaces
+
+    running = running_namespaces()
+    return running[0] if len(running) == 1 else None
 
 
 def settings() -> ZenohSettings:

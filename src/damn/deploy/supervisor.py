@@ -616,6 +616,14 @@ def write_run_file(sup: Supervisor, deployment_path: str) -> Path:
     return path
 
 
+def running_namespaces() -> list[str]:
+    """The namespaces whose supervisor runs on this machine (live run files), sorted."""
+    d = run_dir()
+    if not d.is_dir():
+        return []
+    return sorted(p.stem for p in d.glob("*.json") if read_run_file(p.stem) is not None)
+
+
 def read_run_file(ns: str) -> dict[str, Any] | None:
     """The run file of namespace ``ns`` if its supervisor is still alive."""
     path = run_dir() / f"{ns}.json"
