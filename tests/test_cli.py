@@ -91,3 +91,71 @@ async def test_pub_reaches_echo_and_nodes_lists_processes(port: int, tmp_path: P
                 break
             await asyncio.sleep(0.2)
         assert any(row["name"] == "listed" and row["role"] == "behavior" for row in rows), rows
+
+
+def one_line_error(r: subprocess.CompletedProcess[str], *needles: str, code: int = 2) -> None:
+    """Exit ``code`` with one line on stderr that names what was wrong, and no traceback."""
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert r.returncode == code, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_bad_input_gets_one_line_naming_it(tmp_path: Path, port: int) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b'name = "x"\n\xff\xfe\n')
+    one_line_error(damn("check", str(bad)), "not UTF-8")
+    one_line_error(damn("--connect", "nonsense", "nodes"), "--connect", "must look like")
+    conn = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast"]
+    for cmd in (
+        ["nodes"],
+        ["echo", "damn/x/**"],
+        ["pub", "x/y", '{"type": "ClockTick", "stamp_ns": 1}'],
+    ):
+        one_line_error(damn(*conn, *cmd, timeout=60), "cannot open a Zenoh session")
+    tick = '{"type": "ClockTick", "stamp_ns": 1}'
+    off = ["--no-multicast", "--ns", "cli"]
+    one_line_error(damn(*off, "pub", "--repeat", "3", "--rate", "0", "x", tick), "--rate")
+    one_line_error(damn(*off, "pub", "--repeat", "-1", "x", tick), "--repeat")
+    one_line_error(damn(*off, "pub", "--delay", "-1", "x", tick), "--delay")
+    for key in ("", "a//b", "a?b", "damn/cli/*", "damn/cli/a b"):
+        one_line_error(damn(*off, "pub", key, tick), "must be concrete")
+    r = damn("run", "behaviors.scripted:Bump", "--name", "b", "--param", "rate_hz=fast")
+    one_line_error(r, "rate_hz", "valid number", "'fast'")
+
+
+def test_check_refuses_a_lax_bool_and_a_weight_for_no_process(tmp_path: Path) -> None:
+    (tmp_path / "deployments").mkdir()
+    path = tmp_path / "deployments" / "d.toml"
+    base = (
+        'name = "d"\nnamespace = "d"\n{extra}'
+        '[[process]]\nname = "turn"\nentry = "damn.arbiters:ArbiterNode"\n'
+        "params = {{ turn = {{ weights = {{ b1 = 1.0, {weight} = 0.5 }} }} }}\n"
+        '[[process]]\nname = "b1"\nentry = "behaviors.scripted:Bump"\n'
+    )
+    path.write_text(base.format(extra='sim_time = "yes"\n', weight="b1x"))
+    r = damn("check", str(path))
+    assert r.returncode == 2 and "sim_time" in r.stderr, r.stderr
+    path.write_text(base.format(extra="", weight="b1x"))
+    r = damn("check", str(path))
+    assert r.returncode == 2 and "weights name ['b1x']" in r.stderr, r.stderr
+    path.write_text(base.format(extra="", weight="turn"))  # named, if not voting: allowed
+    assert damn("check", str(path)).returncode == 0
+
+
+@pytest.mark.integration
+async def test_pub_without_the_prefix_is_in_the_namespace(port: int, tmp_path: Path) -> None:
+    async with open_cluster(port, tmp_path, ns="rover1") as c:
+        assert c.bus is not None
+        from damn.messages import EStop
+
+        from .harness import Collector
+
+        got = Collector(c.bus, "damn/rover1/estop", EStop)
+        conn = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast", "--ns", "rover1"]
+        msg = '{"type": "EStop", "engaged": true, "source": "op", "stamp_ns": 1}'
+        r = await asyncio.to_thread(damn, *conn, "pub", "estop", msg, "--repeat", "5")
+        assert r.returncode == 0 and "on damn/rover1/estop" in r.stderr, r.stderr
+        await got.wait(lambda m: m.engaged, what="the e-stop in namespace rover1")
+        got.close()

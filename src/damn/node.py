@@ -322,6 +322,9 @@ def run_node(
         pass
     except KeyboardInterrupt:
         pass
+    except ConnectionError as e:  # nobody at the endpoint in client mode: one line
+        log.error("%s %s: %s", node.role, node.name, e)
+        return 2
     except Exception:
         log.exception("%s %s failed", node.role, node.name)
         return 1
@@ -364,6 +367,38 @@ def load_entry(entry: str, base: Path | None = None) -> Any:
         raise ValueError(f"{target!r} has no attribute {attr!r}") from None
 
 
+def check_params(cls: type, params: dict[str, Any]) -> None:
+    """Check ``params`` against the type hints of the constructors of ``cls`` and its
+    bases (lax: ``"2"`` is an int); raise ValueError naming the first bad one, e.g.
+    ``rate_hz: Input should be a valid number (got 'fast')``. Hints that cannot be
+    resolved or checked are left to the constructor."""
+    import typing
+
+    from pydantic import TypeAdapter, ValidationError
+
+    hints: dict[str, Any] = {}
+    for klass in reversed(cls.__mro__):
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        try:
+            hints.update(typing.get_type_hints(init))
+        except Exception:  # names only importable for type checkers: skip this class
+            continue
+    for name, value in params.items():
+        hint = hints.get(name)
+        if hint is None or hint is Any:
+            continue
+        try:
+            adapter: TypeAdapter[Any] = TypeAdapter(hint)
+        except Exception:  # a type pydantic cannot describe: the constructor checks it
+            continue
+        try:
+            adapter.validate_python(value)
+        except ValidationError as e:
+            raise ValueError(f"{name}: {e.errors()[0]['msg']} (got {value!r})") from None
+
+
 def make_node(
     entry: str, name: str, params: dict[str, Any] | None = None, base: Path | None = None
 ) -> Node:
@@ -372,6 +407,7 @@ def make_node(
     cls = load_entry(entry, base)
     if not (isinstance(cls, type) and issubclass(cls, Node)):
         raise ValueError(f"{entry!r} is not a damn Node subclass")
+    check_params(cls, params or {})
     try:
         return cls(name, **(params or {}))
     except TypeError as e:

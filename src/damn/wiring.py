@@ -30,6 +30,7 @@ class Port:
     type: Any
     accepts: Callable[[Any], str | None] | None = None
     space: Any = None
+    names: tuple[str, ...] = ()  # a vote subscriber: the behaviors its weight table names
 
 
 @dataclass

@@ -126,7 +126,9 @@ class ArbiterNode(Node):
         for core in self.cores:
             for s in core.stores:
                 owner = next((p for p in _parts(core) if s in p.stores), core)
-                w.subscribes.append(Port(t.votes_all(s.arbiter), s.vote_type, owner.accepts))
+                w.subscribes.append(
+                    Port(t.votes_all(s.arbiter), s.vote_type, owner.accepts, names=tuple(s.weights))
+                )
                 w.subscribes.append(Port(t.weights(s.arbiter), WeightTable))
                 w.publishes.append(Port(t.report(s.arbiter), ArbiterReport))
             for out, ctype in core.outputs().items():

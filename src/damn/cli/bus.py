@@ -81,7 +81,9 @@ def _summarize(obj: Any) -> Any:
 
 @app.command()
 def pub(
-    key: Annotated[str, typer.Argument(help="Concrete key to publish on.")],
+    key: Annotated[
+        str, typer.Argument(help="Concrete key to publish on (without damn/: in the namespace).")
+    ],
     message: Annotated[str, typer.Argument(help="The message as JSON, with its 'type' tag.")],
     repeat: Annotated[int, typer.Option(help="How many times to publish.")] = 1,
     rate: Annotated[float, typer.Option(help="Publications per second when repeating.")] = 10.0,
@@ -89,9 +91,25 @@ def pub(
         float, typer.Option(help="Seconds to wait for routes before the first publication.")
     ] = 0.5,
 ) -> None:
-    """Publish one damn message from JSON (arrays as lists of floats)."""
+    """Publish one damn message from JSON (arrays as lists of floats).
+
+    A key without the ``damn/`` prefix is taken in the namespace (``estop`` is
+    ``damn/<ns>/estop``)."""
     from damn.messages import WireError, encode, from_builtins
+    from damn.topics import ROOT
     from damn.transport import open_zenoh
+
+    if repeat < 1:
+        fail(f"--repeat must be >= 1, got {repeat}")
+    if not rate > 0:
+        fail(f"--rate must be > 0 per second, got {rate}")
+    if not delay >= 0:
+        fail(f"--delay must be >= 0 s, got {delay}")
+    if not key.startswith(f"{ROOT}/"):
+        key = f"{Topics(G.ns).prefix}/{key}"
+    chunks = key.split("/")
+    if any(not c or any(ch in c for ch in "*?#$ ") for c in chunks):
+        fail(f"key {key!r} must be concrete: no empty chunk, no '*', '?', '#', '$' or space")
 
     try:
         obj = json.loads(message)

@@ -18,6 +18,7 @@ from collections.abc import Awaitable, Callable
 from typing import Annotated, Any, TypeVar
 
 import typer
+from pydantic import ValidationError
 
 from damn.settings import ZenohSettings
 from damn.topics import Topics
@@ -81,6 +82,13 @@ def _main(
         update["multicast_scouting"] = False
     try:
         G.settings = ZenohSettings.model_validate({**base.model_dump(), **update})
+    except ValidationError as e:  # one line naming the option, no documentation URL
+        fail(
+            "; ".join(
+                f"--{'.'.join(str(x) for x in err['loc'][:1])}: {err['msg']}" for err in e.errors()
+            )
+        )
+    try:
         G.ns = ns or os.environ.get("DAMN_NS") or _local_namespace() or "default"
         Topics(G.ns)
     except ValueError as e:
@@ -127,6 +135,9 @@ def run_async(main: Callable[[], Awaitable[T]]) -> T:
         return uvloop.run(wrapper())
     except (asyncio.CancelledError, KeyboardInterrupt):
         raise typer.Exit(0) from None
+    except ConnectionError as e:  # no router at --connect, in client mode: one line
+        fail(str(e))
+        raise  # unreachable: fail() exits
 
 
 def parse_params(param: list[str] | None, params_json: str | None) -> dict[str, Any]:

@@ -35,6 +35,16 @@ def check_wiring(dep: Deployment, base: Path | None = None) -> list[str]:
             problems.append(f"process[{i}] ({spec.name!r}): {e}")
             continue
     problems += check_ports(wirings, prefix=f"damn/{dep.namespace}/")
+    # A weight for a behavior the deployment does not have (a typo) never counts.
+    processes = {p.name for p in dep.process}
+    for name, w in wirings.items():
+        for port in w.subscribes:
+            unknown = sorted(set(port.names) - processes)
+            if unknown:
+                problems.append(
+                    f"process {name!r}: weights name {unknown}, which are not processes "
+                    "of this deployment"
+                )
     # Arbiter names (the vote subscriptions) and which arbiter each behavior votes for.
     cores = {
         p.key.split("/votes/", 1)[1].split("/", 1)[0]

@@ -43,7 +43,15 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictBool,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from damn.modes import ModesSpec
 from damn.settings import ZenohSettings
@@ -87,7 +95,7 @@ class ProcessSpec(BaseModel):
         60.0, gt=0, description="after running this long, the restart count starts over"
     )
     env: dict[str, str] = Field(default_factory=dict)
-    enabled: bool = True
+    enabled: StrictBool = True
 
     @field_validator("name")
     @classmethod
@@ -109,7 +117,7 @@ class Deployment(BaseModel):
 
     name: str
     namespace: str = "default"
-    sim_time: bool = False
+    sim_time: StrictBool = False
     zenoh: ZenohSettings = Field(default_factory=lambda: ZenohSettings(multicast_scouting=False))
     hub: HubSpec | None = Field(default_factory=lambda: HubSpec())
     hosts: dict[str, HostSpec] = Field(default_factory=lambda: {"localhost": HostSpec()})
@@ -247,6 +255,10 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
         data = tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise DeploymentError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise DeploymentError(f"{p}: is a folder, not a deployment file") from None
+    except UnicodeDecodeError as e:
+        raise DeploymentError(f"{p}: not UTF-8 text (byte {e.start}): {e.reason}") from None
     except tomllib.TOMLDecodeError as e:
         raise DeploymentError(f"{p}: not valid TOML: {e}") from None
     return parse_deployment(data, str(p), overrides)

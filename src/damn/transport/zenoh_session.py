@@ -93,7 +93,12 @@ class ZenohTransport:
     def __init__(self, settings: ZenohSettings | None = None) -> None:
         self.settings = settings if settings is not None else ZenohSettings()
         self._loop = asyncio.get_running_loop()
-        self._session = zenoh.open(make_config(self.settings))
+        try:
+            self._session = zenoh.open(make_config(self.settings))
+        except zenoh.ZError as e:  # e.g. client mode and nobody at the endpoint
+            raise ConnectionError(
+                f"cannot open a Zenoh session: {str(e).split(' at ')[0]}"
+            ) from None
         self._owned: list[Closeable] = []
         self._tasks: set[asyncio.Task[None]] = set()
         self._closed = False
