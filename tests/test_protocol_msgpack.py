@@ -349,6 +349,8 @@ BUILT: dict[str, dict[str, Any]] = {
         clearance=0.25,
         distance_travelled=17.5,
         timed_out=True,
+        real_time_factor=3.5,
+        held_s=1.25,
     ),
     "TeleopCommand": _m(
         "TeleopCommand", source="operator", stamp_ns=20, curvature=0.0625, speed=0.25

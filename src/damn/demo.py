@@ -202,6 +202,8 @@ def summarize(monitor: MissionMonitor, reason: str, scenario: str, wall_s: float
         "path_ratio": round(length / straight, 3) if straight > 0 else None,
         "turn_cycles": log.turn_reports,
         "cycles_without_command": log.cycles_without_command,
+        "real_time_factor": last.real_time_factor if last else 0.0,
+        "sim_held_s": last.held_s if last else 0.0,
         **steering_smoothness(log.curvatures),
     }
 

@@ -478,6 +478,8 @@ class SimStatus(Message, frozen=True, kw_only=True):
     clearance: float
     distance_travelled: float
     timed_out: bool = False
+    real_time_factor: float = 0.0  # simulated s per wall s so far (0: not paced on a wall clock)
+    held_s: float = 0.0  # wall s the simulator waited for the other processes to catch up
 
 
 class TeleopCommand(Message, frozen=True, kw_only=True):

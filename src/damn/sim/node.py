@@ -27,6 +27,7 @@ from typing import ClassVar
 
 from damn.clock import NS
 from damn.messages import (
+    ArbiterReport,
     ClockTick,
     DriveCommand,
     Pose2D,
@@ -60,12 +61,24 @@ class SimNode(Node):
         vehicle: str = "vehicle",
         cmd_timeout_s: float = 1.0,
         odom_noise: float = 0.0,
+        max_lag_s: float | None = 0.3,
+        max_hold_s: float = 1.0,
     ) -> None:
         super().__init__(name, ns=ns)
         if not speedup > 0:
             raise ValueError(f"speedup must be > 0, got {speedup}")
         if not 0 < dt <= 0.1:
             raise ValueError(f"dt must be in (0, 0.1] s, got {dt}")
+        if max_lag_s is not None and not max_lag_s > 0:
+            raise ValueError(f"max_lag_s must be > 0 s (or None), got {max_lag_s}")
+        if not max_hold_s > 0:
+            raise ValueError(f"max_hold_s must be > 0 s, got {max_hold_s}")
+        self.max_lag_s = max_lag_s
+        self.max_hold_s = max_hold_s
+        self.heard_ns = 0  # the newest arbiter report's stamp (simulated ns; 0: none yet)
+        self._gave_up_on = -1  # the report after which waiting timed out (no new one since)
+        self.held_s = 0.0
+        self.real_time_factor = 0.0
         self.scenario = load_scenario(scenario)  # name, TOML path or gen:KIND:SEED
         self.seed = seed
         self.speedup = speedup
@@ -95,6 +108,8 @@ class SimNode(Node):
         self._state_pub = self.bus.publisher(t.hw(self.vehicle, "state"), VehicleState)
         self._scan_pub = self.bus.publisher(t.sensor("scan"), RangeScan)
         self._status_pub = self.bus.publisher(t.sim_status, SimStatus)
+        # The arbiters' reports tell how far behind simulated time the processes are.
+        self._reports = self.bus.subscribe(f"{t.prefix}/report/*", ArbiterReport, delivery="latest")
         self.epoch_ns = time.time_ns()
 
     def sim_ns(self) -> int:
@@ -125,12 +140,38 @@ class SimNode(Node):
             return True
         return False
 
+    def behind(self) -> bool:
+        """Whether the arbiters fell more than ``max_lag_s`` of simulated time behind
+        (their newest report is that old); never before the first report."""
+        for _, rep in self._reports.drain():
+            self.heard_ns = max(self.heard_ns, rep.stamp_ns)
+        if self.max_lag_s is None or not self.heard_ns or self.heard_ns == self._gave_up_on:
+            return False
+        return self.sim_ns() - self.heard_ns > self.max_lag_s * NS
+
     async def run(self) -> None:
+        """Step the world, paced on the wall clock at ``speedup``; when the other
+        processes fall behind simulated time (a loaded machine), hold the clock until
+        they catch up, as Gazebo's real-time factor drops. A hold lasts at most
+        ``max_hold_s``: when no newer report comes by then (a dead arbiter), the world
+        goes on without waiting until one does (the vehicle stops by itself)."""
         loop = asyncio.get_running_loop()
-        start = loop.time()
+        start = t0 = loop.time()
         self._publish_clock()
         while True:
             self.tick()
+            held = 0.0
+            while self.behind():
+                if held >= self.max_hold_s:  # nobody reports any more: go on without them
+                    self._gave_up_on = self.heard_ns
+                    break
+                await asyncio.sleep(self.dt / self.speedup)
+                held += self.dt / self.speedup
+            if held:
+                self.held_s += held
+                start += held  # pace on from here: no burst to catch up
+            wall = loop.time() - t0
+            self.real_time_factor = self.world.t / wall if wall > 0 else 0.0
             # Pace on the wall clock: step k is due at start + k * dt / speedup.
             due = start + self.steps * self.dt / self.speedup
             delay = due - loop.time()
@@ -186,6 +227,8 @@ class SimNode(Node):
             clearance=w.clearance(),
             distance_travelled=w.distance_travelled,
             timed_out=w.timed_out,
+            real_time_factor=round(self.real_time_factor, 3),
+            held_s=round(self.held_s, 3),
         )
 
     def publish_status(self) -> None:
