@@ -213,3 +213,52 @@ def test_relative_file_entries_resolve_against_the_project_not_the_cwd(
     from damn.deploy import project_root
 
     assert project_root(path) == project.resolve()
+
+
+def test_doctor_finds_settings_that_contradict_each_other(tmp_path: Path) -> None:
+    text = """
+name = "doc"
+namespace = "doc"
+[zenoh]
+lease_s = 2.0
+[[process]]
+name = "drive"
+entry = "damn.arbiters:ArbiterNode"
+params = { kind = "drive", rate_hz = 10 }
+[[process]]
+name = "bridge"
+entry = "bridges.vehicle:VehicleBridge"
+params = { driver = "sim", deadline_s = 0.1 }
+[[process]]
+name = "b1"
+entry = "behaviors.scripted:Bump"
+params = { rate_hz = 10, ttl_s = 0.05 }
+"""
+    path = write(tmp_path, text)
+    r = subprocess.run(
+        [sys.executable, "-m", "damn", "doctor", str(path), "--offline"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr  # warnings, not failures
+    assert "b1: ttl_s 0.05 s is not longer than its period 0.1 s" in r.stdout, r.stdout
+    assert "bridge: deadline_s 0.1 s is shorter than two cycles of drive" in r.stdout
+    assert "the Zenoh lease (2 s) is longer than its deadline (0.1 s)" in r.stdout
+    good = text.replace("deadline_s = 0.1", "deadline_s = 0.5").replace(
+        "ttl_s = 0.05", "ttl_s = 1.0"
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "damn",
+            "doctor",
+            str(write(tmp_path, good.replace("lease_s = 2.0", "lease_s = 0.4"))),
+            "--offline",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0 and "no contradicting settings" in r.stdout, r.stdout

@@ -160,6 +160,15 @@ async def test_commands_find_the_local_deployment_without_ns_or_connect(up: Up) 
     assert r.returncode == 0 and '"ArbiterReport"' in r.stdout, (r.stdout, r.stderr)
 
 
+async def test_doctor_asks_every_host_for_its_clock(up: Up, tmp_path: Path) -> None:
+    r = await asyncio.to_thread(up.damn, "doctor", str(tmp_path / "deployments" / "sup.toml"))
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    line = next(x for x in r.stdout.splitlines() if "host localhost" in x)
+    assert line.startswith("  ok") and "supervisor answers" in line, r.stdout
+    offset = float(line.split("clock offset ")[1].split(" s")[0])
+    assert abs(offset) < 0.1  # one machine: the same clock, up to the round trip
+
+
 async def test_a_wrong_type_on_a_key_shows_in_ps(up: Up) -> None:
     """A VehicleState on a vote key: the arbiter is counted degraded, and `damn ps` says
     so (not only a counter), while it goes on arbitrating."""

@@ -43,6 +43,28 @@ def check(deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.
 
 
 @app.command()
+def doctor(
+    deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")],
+    offline: Annotated[
+        bool, typer.Option("--offline", help="Only the settings; ask no host.")
+    ] = False,
+) -> None:
+    """Check a deployment's settings against each other, then ask every host's supervisor
+    for its clock (offset against the arbiters' future tolerance). Exit 1 on a failure."""
+    from damn.deploy import doctor as doc
+
+    dep = _load(deployment)
+    findings = doc.offline(dep, deployment)
+    if not offline:
+        tolerance = doc.future_tolerance(dep, deployment)
+        findings += run_async(lambda: doc.live(dep, client_settings(), tolerance))
+    for f in findings:
+        typer.echo(f"{f.level:>4}  {f.text}")
+    if any(f.level == "fail" for f in findings):
+        raise typer.Exit(1)
+
+
+@app.command()
 def up(
     deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")],
     host: Annotated[str, typer.Option(help="Which host's processes to run here.")] = "localhost",

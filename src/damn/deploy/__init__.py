@@ -7,6 +7,7 @@ supervisor that runs it.
 - :mod:`damn.deploy.supervisor` — ``damn up``: the hub router, children, restarts,
   control queries, e-stop memory.
 - :mod:`damn.deploy.reload` — ``damn up --reload``: swap a behavior when its file changes.
+- :mod:`damn.deploy.doctor` — ``damn doctor``: contradicting settings, hosts' clocks.
 """
 
 from __future__ import annotations

@@ -510,6 +510,8 @@ class Supervisor:
             op = req.get("op", "ps")
             if op == "ps":
                 out: Any = {"ok": True, "rows": self.ps()}
+            elif op == "time":  # `damn doctor`: this host's clock
+                out = {"ok": True, "host": self.host, "time_ns": time.time_ns()}
             elif op == "stop":
                 code = await self.stop_child(req["name"])
                 out = {"ok": True, "exit_code": code}
