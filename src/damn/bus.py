@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter
-from collections.abc import AsyncIterator, Callable, Hashable
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -175,31 +175,6 @@ class Subscription(Generic[M]):
         self._stats.msgs_in += len(raw)
         self._stats.bytes_in += sum(len(d) for _, d in raw)
         return raw
-
-    def drain_newest(self, ident: Callable[[bytes], Hashable]) -> list[tuple[str, M]]:
-        """Every pending message, keeping only the newest per ``(key, ident(payload))``.
-
-        ``ident`` must be cheap (it runs on every sample before any decoding, e.g. a
-        partial decode of one field); superseded samples are never decoded or checked
-        and are counted in :attr:`superseded`. A payload ``ident`` cannot read is kept
-        on its own, so it is decoded and counted as bad like any other.
-        """
-        newest: dict[tuple[str, Hashable], bytes] = {}
-        raw = self._raw.inbox.drain()
-        for key, data in raw:
-            try:
-                tag: Hashable = ident(data)
-            except Exception:
-                tag = object()  # unique: decoded (and refused) on its own
-            newest.pop((key, tag), None)  # re-insert: iteration follows the newest arrivals
-            newest[(key, tag)] = data
-        self.superseded += len(raw) - len(newest)
-        out: list[tuple[str, M]] = []
-        for (key, _tag), data in newest.items():
-            msg = self._decode(key, data)
-            if msg is not None:
-                out.append((key, msg))
-        return out
 
     async def wait(self) -> None:
         """Wait until something (good or bad) is pending."""

@@ -656,23 +656,6 @@ class Codec(Generic[M]):
         return msg
 
 
-class _PeekHeader(msgspec.Struct):
-    instance: str = ""
-
-
-class _PeekVote(msgspec.Struct):
-    header: _PeekHeader
-
-
-_PEEK_VOTE = msgspec.msgpack.Decoder(_PeekVote)
-
-
-def vote_instance(data: bytes) -> str:
-    """The ``header.instance`` of an encoded vote, read without decoding the rest
-    (about half a microsecond). Raises on anything that is not a vote-shaped map."""
-    return _PEEK_VOTE.decode(data).header.instance
-
-
 class _TypeOnly(msgspec.Struct):
     type: Any = None
 
