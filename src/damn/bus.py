@@ -117,7 +117,6 @@ class Subscription(Generic[M]):
             keyexpr, delivery=delivery, capacity=capacity
         )
         self._stats = bus.stats
-        self.superseded = 0
 
     def _decode(self, key: str, data: bytes) -> M | None:
         self._stats.msgs_in += 1
