@@ -27,6 +27,7 @@ from damn.bus import Bus
 from damn.clock import NS, ManualClock
 from damn.messages import Codec, DriveCommand, EStop, NodeStatus, Pose2D, VehicleState
 from damn.node import make_node, serve
+from damn.testing import wait_all_idle
 from damn.topics import Topics
 from damn.transport import MemoryNetwork, MemoryTransport
 
@@ -135,8 +136,7 @@ class Rig:
         assert self.driver.opened and len(self.driver.sends) == 1  # first cycle at once
 
     async def settle(self) -> None:
-        for _ in range(30):
-            await asyncio.sleep(0)
+        await wait_all_idle()  # every delivery made, every woken task run
 
     async def tick(self, n: int = 1) -> None:
         """Advance the clock ``n`` control periods, one cycle each."""

@@ -27,6 +27,7 @@ from damn.clock import NS, ManualClock
 from damn.gate import BridgeCounters, CommandDriver, GateCounters
 from damn.messages import Codec, EStop, HeadState, PanTiltCommand
 from damn.node import make_node, serve
+from damn.testing import wait_all_idle
 from damn.topics import Topics
 from damn.transport import MemoryNetwork, MemoryTransport
 
@@ -487,8 +488,7 @@ class HeadRig:
         await self.settle()
 
     async def settle(self) -> None:
-        for _ in range(30):
-            await asyncio.sleep(0)
+        await wait_all_idle()  # every delivery made, every woken task run
 
     async def tick(self, n: int = 1) -> None:
         for _ in range(n):
