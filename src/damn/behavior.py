@@ -14,8 +14,6 @@ vote was computed for, time-to-live) and publishes it on
 
 from __future__ import annotations
 
-import os
-import socket
 from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
@@ -156,7 +154,6 @@ class Behavior(Node, Generic[R]):
         self._subs: dict[str, Subscription[Any]] = {}
         self._received: dict[str, int] = {}  # input -> when it last arrived (node clock, ns)
         self.votes_clipped = 0
-        self.instance = f"{socket.gethostname()}:{os.getpid()}"
 
     def inputs(self) -> dict[str, tuple[str, Any]]:
         """Every input: ``{name: (key expression, message type)}``.

@@ -54,7 +54,6 @@ import abc
 import logging
 import math
 import os
-import socket
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
@@ -480,7 +479,6 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         # A replacement started by a swap waits, without sending, for its hand-over.
         self.standby = os.environ.get(ENV_STANDBY) == "1" if standby is None else bool(standby)
         self.handed_over = False
-        self.instance = f"{socket.gethostname()}:{os.getpid()}"
         self._last_state: SM | None = None
         _check_positive("rate_hz", rate_hz)
         _check_positive("deadline_s", deadline_s)

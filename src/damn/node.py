@@ -61,6 +61,9 @@ class Node:
         self.topics = Topics(self.ns)
         self.log = logging.getLogger(f"damn.{self.role}.{self.name}")
         self.stats = Statistics()
+        # Which process this is ("host:pid"): votes and commands carry it, so a receiver
+        # tells two processes of the same name apart (a hot swap).
+        self.instance = f"{socket.gethostname()}:{os.getpid()}"
         self._bus: Bus | None = None
         self._clock: Clock | None = None
         self._tasks: set[asyncio.Task[Any]] = set()

@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
-import socket
 from collections import Counter
 from typing import Any, ClassVar, Literal
 
@@ -112,7 +110,6 @@ class ArbiterNode(Node):
         self.cycles = 0
         self.cycles_without_command = 0
         self.commands = 0
-        self.instance = f"{socket.gethostname()}:{os.getpid()}"
         self.pose: Pose2D | None = None
 
     @property
