@@ -45,8 +45,11 @@ def _tail(key: str, prefix: str) -> str:
     return key[len(prefix) :] if key.startswith(prefix) else key
 
 
-def _arbiter(votes_key: str) -> str:
-    return votes_key.split("/votes/", 1)[1].split("/", 1)[0]
+def votes_arbiter(key: str) -> str | None:
+    """The arbiter of a ``.../votes/<arbiter>/...`` key or expression, else None."""
+    if "/votes/" not in key:
+        return None
+    return key.split("/votes/", 1)[1].split("/", 1)[0]
 
 
 def check(nodes: dict[str, Wiring], prefix: str = "") -> list[str]:
@@ -80,13 +83,13 @@ def check(nodes: dict[str, Wiring], prefix: str = "") -> list[str]:
                     f"(commands: {sorted(_tail(k, prefix) for k in published if '/cmd/' in k) or 'none'})"
                 )
     voters = sorted(
-        {_arbiter(s.key) for w in nodes.values() for s in w.subscribes if "/votes/" in s.key}
+        {a for w in nodes.values() for s in w.subscribes if (a := votes_arbiter(s.key))}
     )
     for name, w in nodes.items():
         for p in w.publishes:
-            if "/votes/" not in p.key:
+            arbiter = votes_arbiter(p.key)
+            if arbiter is None:
                 continue
-            arbiter = _arbiter(p.key)
             subs = [
                 (other, s)
                 for other, ow in nodes.items()

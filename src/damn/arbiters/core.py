@@ -119,6 +119,11 @@ class ArbiterCore(ABC):
         """One store per arbiter name this core reads votes for."""
         return [self.store]
 
+    @property
+    def parts(self) -> list[ArbiterCore]:
+        """The cores this one is made of (itself; the drive core: its turn and speed)."""
+        return [self]
+
     def outputs(self) -> dict[str, type[Message]]:
         """Arbiter name -> command type this core publishes on ``cmd/<name>``."""
         return {self.name: self.command_type}

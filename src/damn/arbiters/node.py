@@ -122,7 +122,7 @@ class ArbiterNode(Node):
         w = Wiring()
         for core in self.cores:
             for s in core.stores:
-                owner = next((p for p in _parts(core) if s in p.stores), core)
+                owner = next((p for p in core.parts if s in p.stores), core)
                 w.subscribes.append(
                     Port(t.votes_all(s.arbiter), s.vote_type, owner.accepts, names=tuple(s.weights))
                 )
@@ -258,7 +258,3 @@ class ArbiterNode(Node):
             for d in decisions:
                 for rep in d.reports:
                     self._report_pubs[rep.arbiter].publish(rep)
-
-
-def _parts(core: ArbiterCore) -> list[ArbiterCore]:
-    return list(getattr(core, "parts", [core]))

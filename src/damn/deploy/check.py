@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from damn.node import make_node
-from damn.wiring import Wiring
+from damn.wiring import Wiring, votes_arbiter
 from damn.wiring import check as check_ports
 
 from .spec import Deployment, DeploymentError, add_project_paths, load_deployment, project_root
@@ -46,17 +46,9 @@ def check_wiring(dep: Deployment, base: Path | None = None) -> list[str]:
                     "of this deployment"
                 )
     # Arbiter names (the vote subscriptions) and which arbiter each behavior votes for.
-    cores = {
-        p.key.split("/votes/", 1)[1].split("/", 1)[0]
-        for w in wirings.values()
-        for p in w.subscribes
-        if "/votes/" in p.key
-    }
+    cores = {a for w in wirings.values() for p in w.subscribes if (a := votes_arbiter(p.key))}
     votes_for = {
-        name: p.key.split("/votes/", 1)[1].split("/", 1)[0]
-        for name, w in wirings.items()
-        for p in w.publishes
-        if "/votes/" in p.key
+        name: a for name, w in wirings.items() for p in w.publishes if (a := votes_arbiter(p.key))
     }
     if dep.modes is not None:
         for mode, arbiters in dep.modes.table.items():
