@@ -54,9 +54,10 @@ def doctor(
     from damn.deploy import doctor as doc
 
     dep = _load(deployment)
-    findings = doc.offline(dep, deployment)
+    nodes = doc.build(dep, deployment)
+    findings = doc.offline(dep, nodes)
     if not offline:
-        tolerance = doc.future_tolerance(dep, deployment)
+        tolerance = doc.future_tolerance(nodes)
         findings += run_async(lambda: doc.live(dep, client_settings(), tolerance))
     for f in findings:
         typer.echo(f"{f.level:>4}  {f.text}")

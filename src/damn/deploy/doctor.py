@@ -33,7 +33,8 @@ class Finding:
     text: str
 
 
-def _nodes(dep: Deployment, path: Path) -> dict[str, Node]:
+def build(dep: Deployment, path: Path) -> dict[str, Node]:
+    """Every enabled process of ``dep`` (file ``path``) built with its parameters."""
     base = project_root(path)
     return {
         spec.name: make_node(spec.entry, spec.name, {"ns": dep.namespace, **spec.params}, base)
@@ -42,13 +43,12 @@ def _nodes(dep: Deployment, path: Path) -> dict[str, Node]:
     }
 
 
-def offline(dep: Deployment, path: Path) -> list[Finding]:
-    """Contradictions a deployment file holds by itself."""
+def offline(dep: Deployment, nodes: dict[str, Node]) -> list[Finding]:
+    """Contradictions a deployment holds by itself (``nodes``: :func:`build`)."""
     from damn.arbiters import ArbiterNode
     from damn.behavior import Behavior
     from damn.gate import GatedBridge
 
-    nodes = _nodes(dep, path)
     out: list[Finding] = []
     for name, n in nodes.items():
         if isinstance(n, Behavior) and n.ttl_s <= 1.0 / n.rate_hz:
@@ -92,13 +92,13 @@ def offline(dep: Deployment, path: Path) -> list[Finding]:
     return out
 
 
-def future_tolerance(dep: Deployment, path: Path) -> float:
-    """The smallest ``future_tolerance_s`` of the deployment's arbiters (s)."""
+def future_tolerance(nodes: dict[str, Node]) -> float:
+    """The smallest ``future_tolerance_s`` of the arbiters among ``nodes`` (s)."""
     from damn.arbiters import ArbiterNode
 
     tolerances = [
         s.rules.future_tolerance_s
-        for n in _nodes(dep, path).values()
+        for n in nodes.values()
         if isinstance(n, ArbiterNode)
         for s in n.stores
     ]

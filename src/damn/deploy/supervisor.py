@@ -439,11 +439,6 @@ class Supervisor:
         finally:
             watch.close()
 
-    async def _swap_arbiter(
-        self, name: str, old: Child, spec: ProcessSpec, timeout: float
-    ) -> dict[str, Any]:
-        return await _swap_arbiter_body(self, name, old, spec, timeout)
-
     async def _bridges(self) -> list[NodeStatus]:
         """Every vehicle or head bridge's status (their ``following_instance``, counters)."""
         assert self.bus is not None
@@ -453,7 +448,7 @@ class Supervisor:
         self, name: str, old: Child, spec: ProcessSpec, timeout: float, watch: Any
     ) -> dict[str, Any]:
         if old.role == "arbiter":
-            return await self._swap_arbiter(name, old, spec, timeout)
+            return await _swap_arbiter_body(self, name, old, spec, timeout)
         if old.role == "bridge":
             return await _swap_bridge_body(self, name, old, spec, timeout)
         if old.role != "behavior":
