@@ -49,7 +49,6 @@ the driver's constructor.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
@@ -57,7 +56,7 @@ import msgspec
 
 from damn.bus import Subscription
 from damn.gate import BridgeCounters as BridgeCounters
-from damn.gate import GatedBridge, GateMode
+from damn.gate import GatedBridge, GateMode, finite
 from damn.messages import DriveCommand, VehicleState
 
 BridgeMode = GateMode
@@ -88,14 +87,10 @@ class Driver(Protocol):
     async def close(self) -> None: ...
 
 
-def _finite(*values: float) -> bool:
-    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-
 def _check_limit(name: str, value: float | None, *, optional: bool = False) -> None:
     if value is None and optional:
         return
-    if value is None or not _finite(value) or value < 0:
+    if value is None or not finite(value) or value < 0:
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
 
 
@@ -267,7 +262,7 @@ class VehicleBridge(GatedBridge[DriveCommand, VehicleState, Driver]):
     # ------------------------------------------------------------------ the gate's policy
 
     def check_command(self, cmd: DriveCommand) -> bool:
-        return _finite(cmd.curvature, cmd.speed)
+        return finite(cmd.curvature, cmd.speed)
 
     def safe_command(self, last: DriveCommand | None) -> DriveCommand:
         """Speed 0, curvature held at the last value sent (0 before any send)."""

@@ -81,12 +81,13 @@ stale; ``estop``: an e-stop is latched."""
 _log = logging.getLogger("damn.gate")
 
 
-def _finite(*values: float) -> bool:
+def finite(*values: float) -> bool:
+    """True when every value is a real, finite int or float (a command a driver can use)."""
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
 
 def _check_positive(name: str, value: float) -> None:
-    if not (_finite(value) and value > 0):
+    if not (finite(value) and value > 0):
         raise ValueError(f"{name} must be > 0, got {value!r}")
 
 
