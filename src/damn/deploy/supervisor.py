@@ -430,23 +430,6 @@ class Supervisor:
             load_entry(spec.entry, self.root)
         except Exception as e:  # a broken module (SyntaxError...) must not reach a child
             return {"ok": False, "error": f"{spec.entry}: {type(e).__name__}: {e}"}
-        assert self.bus is not None
-        watch = self.bus.subscribe(
-            f"{self.topics.prefix}/report/*", ArbiterReport, capacity=1 << 16
-        )
-        try:
-            return await self._swap_watched(name, old, spec, timeout, watch)
-        finally:
-            watch.close()
-
-    async def _bridges(self) -> list[NodeStatus]:
-        """Every vehicle or head bridge's status (their ``following_instance``, counters)."""
-        assert self.bus is not None
-        return await self.bus.query(f"{self.topics.prefix}/node/bridge/*", NodeStatus, timeout=1.0)
-
-    async def _swap_watched(
-        self, name: str, old: Child, spec: ProcessSpec, timeout: float, watch: Any
-    ) -> dict[str, Any]:
         if old.role == "arbiter":
             return await _swap_arbiter_body(self, name, old, spec, timeout)
         if old.role == "bridge":
@@ -456,6 +439,23 @@ class Supervisor:
                 "ok": False,
                 "error": f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap",
             }
+        assert self.bus is not None
+        watch = self.bus.subscribe(
+            f"{self.topics.prefix}/report/*", ArbiterReport, capacity=1 << 16
+        )
+        try:
+            return await self._swap_behavior(name, old, spec, timeout, watch)
+        finally:
+            watch.close()
+
+    async def _bridges(self) -> list[NodeStatus]:
+        """Every vehicle or head bridge's status (their ``following_instance``, counters)."""
+        assert self.bus is not None
+        return await self.bus.query(f"{self.topics.prefix}/node/bridge/*", NodeStatus, timeout=1.0)
+
+    async def _swap_behavior(
+        self, name: str, old: Child, spec: ProcessSpec, timeout: float, watch: Any
+    ) -> dict[str, Any]:
         counted: list[str] = []
         seen: set[str] = set()
         reports: list[ArbiterReport] = []
