@@ -313,7 +313,9 @@ BUILT: dict[str, dict[str, Any]] = {
         speed=0.5,
         instance="rover1:4242",
     ),
-    "PanTiltCommand": _m("PanTiltCommand", source="fov", seq=5, stamp_ns=13, pan=0.5, tilt=-0.25),
+    "PanTiltCommand": _m(
+        "PanTiltCommand", source="fov", seq=5, stamp_ns=13, pan=0.5, tilt=-0.25, instance="r:2"
+    ),
     "WeightTable": _m(
         "WeightTable",
         arbiter="turn",
@@ -325,7 +327,15 @@ BUILT: dict[str, dict[str, Any]] = {
     "ModeState": _m("ModeState", mode="road", version=9, stamp_ns=14),
     "ModeEvent": _m("ModeEvent", event="goal_reached", source="goal", stamp_ns=15),
     "VehicleState": _m("VehicleState", stamp_ns=16, pose=POSE, speed=1.25, curvature=-0.5),
-    "HeadState": _m("HeadState", stamp_ns=17, pan=-0.75, tilt=0.125),
+    "HeadState": _m(
+        "HeadState",
+        stamp_ns=17,
+        pan=-0.75,
+        tilt=0.125,
+        pan_rate=0.5,
+        tilt_rate=-0.25,
+        fault="no reply for 1.5 s",
+    ),
     "RangeScan": _m(
         "RangeScan",
         stamp_ns=18,
@@ -351,6 +361,10 @@ BUILT: dict[str, dict[str, Any]] = {
         timed_out=True,
         real_time_factor=3.5,
         held_s=1.25,
+        head_pan=0.25,
+        head_tilt=0.375,
+        route_seen={"head": 0.75, "forward": 0.5},
+        obstacles_seen_at_m={"head": 12.5},
     ),
     "TeleopCommand": _m(
         "TeleopCommand", source="operator", stamp_ns=20, curvature=0.0625, speed=0.25
@@ -377,6 +391,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "votes": f32(-1, -0.5, 0, 0.5, 1),
                 "max_speed": None,
                 "instance": "rover1:4242",
+                "contribution": 0.25,
             },
             {
                 "name": "old",
@@ -386,6 +401,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "votes": b"",
                 "max_speed": 1.5,
                 "instance": "",
+                "contribution": None,
             },
         ],
         weighted=f32(-1, -0.5, 0, 0.5, 1),
@@ -405,6 +421,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "votes": b"",
                 "max_speed": None,
                 "instance": "rover1:4243",
+                "contribution": None,
             }
         ],
     ),

@@ -152,10 +152,11 @@ class VoteHeader(msgspec.Struct, frozen=True, kw_only=True):
 class SpaceSpec(msgspec.Struct, frozen=True, kw_only=True):
     """A discretized command space: ``n`` options evenly spaced from ``lo`` to ``hi``.
 
-    ``kind`` is ``"curvature"`` (1/m, positive turns left) or ``"speed"`` (m/s).
+    ``kind`` is ``"curvature"`` (1/m, positive turns left), ``"speed"`` (m/s), or
+    ``"pan"`` / ``"tilt"`` (rad, as in :class:`PanTiltCommand`).
     """
 
-    kind: Literal["curvature", "speed"]
+    kind: Literal["curvature", "speed", "pan", "tilt"]
     lo: float
     hi: float
     n: int
@@ -258,14 +259,29 @@ class Region(msgspec.Struct, frozen=True, kw_only=True):
     value: float
 
 
+MAX_REGIONS = 1024
+"""Most regions in one RegionVotes (more: refused, ``length``)."""
+MAX_REGION_POINTS = 4096
+"""Most vertices in one RegionVotes, all regions together (more: refused, ``length``)."""
+
+
 class RegionVotes(Message, frozen=True, kw_only=True):
-    """Field-of-regard votes: where on the ground a camera should (not) look."""
+    """Field-of-regard votes: where on the ground a camera should (not) look.
+
+    A behavior's new RegionVotes replaces all its previous regions; at most
+    :data:`MAX_REGIONS` regions and :data:`MAX_REGION_POINTS` vertices in all.
+    """
 
     header: VoteHeader
     regions: list[Region]
 
     def check(self) -> None:
         self.header.check()
+        if len(self.regions) > MAX_REGIONS:
+            raise WireError("length", f"{len(self.regions)} regions, at most {MAX_REGIONS}")
+        total = sum(len(r.points) for r in self.regions) // 8
+        if total > MAX_REGION_POINTS:
+            raise WireError("length", f"{total} vertices in all, at most {MAX_REGION_POINTS}")
         for i, r in enumerate(self.regions):
             pts = _array(f"regions[{i}].points", r.points)
             if pts.size < 6 or pts.size % 2:
@@ -349,13 +365,15 @@ class DriveCommand(Message, frozen=True, kw_only=True):
 
 
 class PanTiltCommand(Message, frozen=True, kw_only=True):
-    """Where the camera head should point: pan and tilt (rad, vehicle frame)."""
+    """Where the camera head should point: pan (positive left) and tilt (positive
+    down), rad, vehicle frame."""
 
     source: str
     seq: int
     stamp_ns: int
     pan: float
     tilt: float
+    instance: str = ""  # the sending process ("host:pid"); a bridge follows the newest
 
     def check(self) -> None:
         _finite("pan/tilt", self.pan, self.tilt)
@@ -420,14 +438,18 @@ class VehicleState(Message, frozen=True, kw_only=True):
 
 
 class HeadState(Message, frozen=True, kw_only=True):
-    """A pan-tilt head's measured angles (rad)."""
+    """A pan-tilt head's measured angles (rad, as in PanTiltCommand) and rates
+    (rad/s); ``fault`` is empty while the head answers as expected, else why not."""
 
     stamp_ns: int
     pan: float
     tilt: float
+    pan_rate: float = 0.0
+    tilt_rate: float = 0.0
+    fault: str = ""
 
     def check(self) -> None:
-        _finite("head", self.pan, self.tilt)
+        _finite("head", self.pan, self.tilt, self.pan_rate, self.tilt_rate)
 
 
 class RangeScan(Message, frozen=True, kw_only=True):
@@ -480,6 +502,10 @@ class SimStatus(Message, frozen=True, kw_only=True):
     timed_out: bool = False
     real_time_factor: float = 0.0  # simulated s per wall s so far (0: not paced on a wall clock)
     held_s: float = 0.0  # wall s the simulator waited for the other processes to catch up
+    head_pan: float | None = None  # the simulated camera head (rad; None: no head)
+    head_tilt: float | None = None
+    route_seen: dict[str, float] = {}  # camera -> fraction of the route seen ahead in time
+    obstacles_seen_at_m: dict[str, float] = {}  # camera -> mean distance obstacles were first seen
 
 
 class TeleopCommand(Message, frozen=True, kw_only=True):
@@ -541,6 +567,7 @@ class BehaviorEntry(msgspec.Struct, frozen=True, kw_only=True):
     votes: bytes = b""
     max_speed: float | None = None
     instance: str = ""  # the header.instance of the counted vote
+    contribution: float | None = None  # its weighted share of the chosen option's fused score
 
 
 class ArbiterReport(Message, frozen=True, kw_only=True):

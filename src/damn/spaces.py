@@ -44,8 +44,9 @@ __all__ = [
     "speed_space",
 ]
 
-#: The command-space kinds an arbiter understands: steering curvature (1/m) and speed (m/s).
-KNOWN_KINDS: Final[frozenset[str]] = frozenset({"curvature", "speed"})
+#: The command-space kinds an arbiter understands: steering curvature (1/m), speed (m/s),
+#: and a camera head's pan and tilt (rad, as in PanTiltCommand).
+KNOWN_KINDS: Final[frozenset[str]] = frozenset({"curvature", "speed", "pan", "tilt"})
 
 # Upper bound on the number of float64 elements materialized at once by
 # arc_collision_distances (about 32 MB); larger problems are processed in chunks.
