@@ -4,15 +4,16 @@ Layers, bottom to top; a module imports only from layers below it
 (``tests/test_layering.py`` checks this, and ruff keeps ``zenoh`` inside
 ``damn.transport.zenoh_session``):
 
-1. ``spaces``, ``fusion``, ``geometry``, ``figure3``, ``version``, ``scenarios`` — pure
-   numpy: command spaces, fusion math, plane geometry; the bundled scenario files.
+1. ``spaces``, ``fusion``, ``geometry``, ``camera``, ``figure3``, ``version``, ``scenarios`` — pure
+   numpy: command spaces, fusion math, plane and camera-footprint geometry; the bundled
+   scenario files.
 2. ``messages``, ``topics``, ``wiring`` — msgspec wire types, the key-expression scheme,
    declared ports.
 3. ``settings``, ``transport`` — Zenoh settings; bytes on keys: Zenoh, and in-memory.
 4. ``clock``, ``bus``, ``node`` — typed pub/sub, the node runtime.
-5. ``behavior``, ``arbiters``, ``arbiter``, ``modes``, ``gate``, ``bridge``, ``sim`` — the
-   components: behaviors, arbiter cores and their node, the mode manager, the safety gate
-   and the vehicle bridge, the simulator.
+5. ``behavior``, ``arbiters``, ``arbiter``, ``modes``, ``gate``, ``bridge``, ``pantilt``, ``sim`` — the
+   components: behaviors, arbiter cores and their node, the mode manager, the
+   safety gate, the vehicle and pan-tilt bridges, the simulator.
 6. ``deploy``, ``demo``, ``record``, ``testing``, ``cli`` — deployments and their
    supervisor, the demo, recordings, test helpers, the ``damn`` command.
 
