@@ -27,6 +27,8 @@ from damn.pantilt import PanTiltBridge as _BridgeBase
 
 DRIVERS: dict[str, str] = {
     "sim": "bridges.drivers.head_sim:SimHeadDriver",
+    "flir-ptu": "bridges.drivers.flir_ptu:FlirPtuDriver",
+    "pelco-d": "bridges.drivers.pelco_d:PelcoDDriver",
 }
 
 

@@ -20,6 +20,10 @@ import asyncio
 from dataclasses import dataclass, field
 
 
+class _MissingExtra(ConnectionError):
+    """The transport's library is not installed (raised as is, not wrapped)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Link:
     """A parsed link string: ``kind`` is ``serial``, ``tcp`` or ``udp``."""
@@ -63,16 +67,16 @@ async def open_stream(
             try:
                 import serial_asyncio_fast
             except ImportError as e:  # pragma: no cover - depends on the install
-                raise ConnectionError(
+                raise _MissingExtra(
                     "serial links need pyserial-asyncio-fast: pip install 'damn[serial]'"
                 ) from e
             return await asyncio.wait_for(
                 serial_asyncio_fast.open_serial_connection(url=lk.target, baudrate=baudrate),
                 timeout,
             )
-    except ConnectionError:
+    except _MissingExtra:
         raise
-    except (OSError, TimeoutError, ValueError) as e:
+    except (OSError, TimeoutError, ValueError) as e:  # ConnectionRefusedError is an OSError
         raise ConnectionError(f"cannot open {lk}: {e or type(e).__name__}") from e
     raise ValueError(f"link {lk} is not a stream link (serial or tcp)")
 

@@ -1,0 +1,549 @@
+"""The FLIR (Directed Perception) PTU driver: the PTU ASCII command set, over serial or TCP.
+
+Protocol (PTU-D46/D48/E46 command reference; ``/work/shared/design/wave2.md`` C.1):
+
+- A command is ``<name><argument><delimiter>``; the device accepts a space or
+  Enter as delimiter. This driver always ends a command with ONE SPACE
+  (``PP1234 ``, ``PP ``), never CR or LF, so an echoing device echoes on the
+  same line as its reply.
+- Every command gets exactly one reply line ended by CR LF: ``*`` (success,
+  with the result after it for a query: ``* 1234`` in terse mode, ``* Current
+  Pan position is 1234`` in verbose mode) or ``!`` + a message (failure, e.g.
+  ``! Maximum allowable Pan position is 3090``). With echo on, the command's
+  own text precedes the reply on that line (``ED * Echoing OFF``).
+- Start-up: ``ED`` (echo off), ``FT`` (terse replies), ``PR`` / ``TR``
+  (resolution, arc-seconds per position, e.g. ``* 92.5714``), ``PN`` / ``PX`` /
+  ``TN`` / ``TX`` (position limits in counts), optionally ``PS<n>`` / ``TS<n>``
+  (speeds, counts/s), then ``PP`` / ``TP`` (position queries). The driver never
+  sends a reset (``R``, which sweeps the head to its limits).
+- Running, at ``poll_hz``: ``PP<n>`` / ``TP<n>`` (absolute position in counts)
+  for an axis whose newest target, rounded to counts, differs from the last one
+  written (a target that moved by less than one count is not rewritten), then
+  one ``PP`` and one ``TP`` query. Every exchange waits for its reply (at most
+  ``timeout_s``) before the next command is written, so replies cannot be
+  attributed to the wrong command; after a timeout the input is drained until
+  quiet before the next command (a late reply must not answer the next query).
+- ``close()``: ``H`` (halt: the head holds where it is), unless the bridge was
+  handed over to a replacement that now drives the head.
+
+Angles. ``counts = angle_deg * 3600 / resolution_arcsec``. damn's pan is
+positive LEFT (counter-clockwise seen from above) and tilt positive DOWN; a PTU
+counts pan positive to the left and tilt positive up when mounted upright, so
+the defaults are ``pan_sign = +1`` and ``tilt_sign = -1`` (``ptu_counts = sign *
+damn_angle / resolution``). Targets are clipped to the limits read at start-up.
+
+Robustness. Lines that are not a reply are skipped: printable text before the
+first reply is counted as ``unsolicited`` (power-up banners such as
+``Pan-Tilt Controller v3.0.4, (C)1993-2006 FLIR``, ros-drivers/flir_ptu#22),
+anything else as ``malformed``, as are replies whose result is not a number.
+Over-long lines are discarded. A device error (``!``) is counted in ``errors``
+and shown in ``HeadState.fault`` (``device error: ...``) until the axis's
+next command is accepted; a query without a reply is counted in ``timeouts``
+and shown as ``no reply for N s`` until the device answers again. Only targets
+given to :meth:`FlirPtuDriver.send` are ever written.
+
+Parameters: ``link`` (a serial device path, or ``tcp:HOST:PORT``: an E-series on
+port 4000), ``baudrate`` (9600, the PTU's default; E-series CLI ports use
+115200), ``pan_sign`` (+1), ``tilt_sign`` (-1), ``poll_hz`` (10), ``timeout_s``
+(1.0, per reply), ``pan_speed`` / ``tilt_speed`` (rad/s written at start-up;
+None keeps the device's setting), ``halt_on_close`` (True).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import re
+import time
+from dataclasses import dataclass
+from typing import Any, NoReturn
+
+from bridges.drivers.links import open_stream, parse_link
+from damn.messages import HeadState
+
+DELIMITER = b" "
+"""Ends every command this driver writes (the device also accepts CR)."""
+MAX_LINE = 256
+"""A reply line longer than this (bytes, without CR LF) is garbage."""
+ARCSEC_PER_DEG = 3600.0
+
+_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)")
+_NAME = re.compile(r"[A-Z@]{1,4}")
+
+
+# ---------------------------------------------------------------------- codec (pure)
+
+
+def encode_command(name: str, value: int | None = None) -> bytes:
+    """One command with its delimiter: ``encode_command("PP", -120) == b"PP-120 "``."""
+    if not _NAME.fullmatch(name):
+        raise ValueError(f"command name must be 1-4 capital letters, got {name!r}")
+    arg = "" if value is None else str(int(value))
+    return name.encode("ascii") + arg.encode("ascii") + DELIMITER
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """A decoded reply line: ``ok`` for ``*``, else ``!``; ``text`` is what follows."""
+
+    ok: bool
+    text: str
+
+
+def decode_line(line: bytes, pending: str = "") -> Reply | None:
+    """One reply line (CR LF removed), or None when it is not a reply.
+
+    ``pending`` is the command awaiting its reply (without delimiter): with echo
+    on, a line starting with (the end of) that command's text is a reply after
+    the echo (``ED * Echoing OFF``). Text lines that are not replies (banners),
+    non-ASCII or control bytes give None.
+    """
+    try:
+        text = line.decode("ascii")
+    except UnicodeDecodeError:
+        return None
+    text = text.strip()
+    if not text.isprintable():
+        return None
+    marks = [i for i in (text.find("*"), text.find("!")) if i >= 0]
+    if not marks:
+        return None
+    i = min(marks)
+    prefix = text[:i].strip()
+    if prefix and not (pending and pending.endswith(prefix)):
+        return None
+    return Reply(ok=text[i] == "*", text=text[i + 1 :].strip())
+
+
+def reply_number(reply: Reply) -> float:
+    """The one number in a query's result (terse ``92.5714`` or verbose ``Minimum
+    Pan position is -3090``); ``ValueError`` when there is not exactly one."""
+    found = _NUMBER.findall(reply.text)
+    if not reply.ok or len(found) != 1:
+        raise ValueError(f"expected one number in reply {reply.text!r}")
+    return float(found[0])
+
+
+def angle_to_counts(angle: float, resolution_arcsec: float, sign: int) -> int:
+    """PTU position counts for a damn angle (rad) on an axis with this resolution."""
+    return round(sign * math.degrees(angle) * ARCSEC_PER_DEG / resolution_arcsec)
+
+
+def counts_to_angle(counts: float, resolution_arcsec: float, sign: int) -> float:
+    """The damn angle (rad) of a PTU position in counts."""
+    return sign * math.radians(counts * resolution_arcsec / ARCSEC_PER_DEG)
+
+
+def _is_text(line: bytes) -> bool:
+    try:
+        return line.decode("ascii").isprintable()
+    except UnicodeDecodeError:
+        return False
+
+
+# ---------------------------------------------------------------------- driver
+
+
+class _Timeout(Exception):
+    """No reply within ``timeout_s``."""
+
+
+class _LinkLost(Exception):
+    """The link reached end of file or failed."""
+
+
+class FlirPtuDriver:
+    """A FLIR / Directed Perception PTU (D46, D48, E-series) as a :class:`HeadDriver`.
+
+    See the module docstring for the protocol and the parameters.
+    """
+
+    def __init__(
+        self,
+        *,
+        link: str,
+        baudrate: int = 9600,
+        pan_sign: int = 1,
+        tilt_sign: int = -1,
+        poll_hz: float = 10.0,
+        timeout_s: float = 1.0,
+        pan_speed: float | None = None,
+        tilt_speed: float | None = None,
+        halt_on_close: bool = True,
+    ) -> None:
+        self.link = parse_link(link)
+        if self.link.kind not in ("serial", "tcp"):
+            raise ValueError(f"link must be a serial device or 'tcp:HOST:PORT', got {link!r}")
+        if not isinstance(baudrate, int) or baudrate <= 0:
+            raise ValueError(f"baudrate must be a positive int, got {baudrate!r}")
+        if pan_sign not in (1, -1):
+            raise ValueError(f"pan_sign must be +1 or -1, got {pan_sign!r}")
+        if tilt_sign not in (1, -1):
+            raise ValueError(f"tilt_sign must be +1 or -1, got {tilt_sign!r}")
+        if not (math.isfinite(poll_hz) and poll_hz > 0):
+            raise ValueError(f"poll_hz must be > 0, got {poll_hz!r}")
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+        for pname, speed in (("pan_speed", pan_speed), ("tilt_speed", tilt_speed)):
+            if speed is not None and not (math.isfinite(speed) and speed > 0):
+                raise ValueError(f"{pname} must be > 0 rad/s (or None), got {speed!r}")
+        self.baudrate = baudrate
+        self.pan_sign = pan_sign
+        self.tilt_sign = tilt_sign
+        self.period_s = 1.0 / poll_hz
+        self.timeout_s = float(timeout_s)
+        self.pan_speed = pan_speed
+        self.tilt_speed = tilt_speed
+        self.halt_on_close = halt_on_close
+
+        self._bridge: Any = None
+        self._reader: asyncio.StreamReader | None = None
+        self._writer: asyncio.StreamWriter | None = None
+        self._buf = bytearray()
+        self._task: asyncio.Task[None] | None = None
+        self._resync = False
+        self._seen_reply = False
+        # device facts read at start-up
+        self.resolution = (0.0, 0.0)  # arc-seconds per count: pan, tilt
+        self.limits = (0, 0, 0, 0)  # counts: pan min, pan max, tilt min, tilt max
+        # targets (rad, damn frame) and what was written (counts) per axis
+        self._target: tuple[float, float] | None = None
+        self._written: list[int | None] = [None, None]
+        self._cmd_error = ["", ""]
+        self._query_error = ""
+        self._link_fault = ""
+        self._silent = False
+        self._last_reply = 0.0
+        self._state: HeadState | None = None
+        self._fresh = False
+        self._last_meas: tuple[float, float, float] | None = None  # monotonic s, pan, tilt
+        # counters
+        self.replies = 0
+        self.malformed = 0
+        self.unsolicited = 0
+        self.timeouts = 0
+        self.errors = 0
+        self.sent = 0
+
+    # ------------------------------------------------------------------ HeadDriver
+
+    async def open(self, bridge: Any) -> None:
+        """Open the link, run the start-up queries, start the poll task.
+
+        ``ConnectionError`` when the link cannot be opened or a start-up query
+        gets no usable reply within ``timeout_s``.
+        """
+        self._bridge = bridge
+        try:
+            self._reader, self._writer = await open_stream(
+                self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
+            )
+        except OSError as e:
+            if type(e) is ConnectionError:  # already one line naming the link
+                raise
+            raise ConnectionError(f"cannot open {self.link}: {e}") from e
+        try:
+            await self._startup()
+        except BaseException:
+            await self._close_link()
+            raise
+        bridge.log.info(
+            "FLIR PTU on %s: resolution %.4f/%.4f arcsec, limits pan %d..%d tilt %d..%d",
+            self.link,
+            *self.resolution,
+            *self.limits,
+        )
+        self._task = asyncio.create_task(self._run(), name=f"{bridge.name}-flir-ptu")
+
+    def send(self, pan: float, tilt: float, now_ns: int) -> None:
+        """Queue the newest target (rad, damn frame); the poll task writes it."""
+        if math.isfinite(pan) and math.isfinite(tilt):
+            self._target = (pan, tilt)
+
+    def poll_state(self) -> HeadState | None:
+        """The newest measured state not returned before, or None."""
+        if not self._fresh:
+            return None
+        self._fresh = False
+        return self._state
+
+    async def close(self) -> None:
+        """Stop the poll task, halt the head (``H``), close the link."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+            self._task = None
+        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        if self._writer is not None and self.halt_on_close and not handed_over:
+            with contextlib.suppress(_Timeout, _LinkLost, OSError):
+                await self._exchange("H", None)
+        await self._close_link()
+
+    def info(self) -> dict[str, int | str]:
+        """Counters and the device facts read at start-up."""
+        return {
+            "link": str(self.link),
+            "replies": self.replies,
+            "malformed": self.malformed,
+            "unsolicited": self.unsolicited,
+            "timeouts": self.timeouts,
+            "errors": self.errors,
+            "sent": self.sent,
+            "resolution": f"{self.resolution[0]:g},{self.resolution[1]:g}",
+            "limits": ",".join(str(v) for v in self.limits),
+            "fault": self._fault(),
+        }
+
+    # ------------------------------------------------------------------ start-up
+
+    async def _startup(self) -> None:
+        for name in ("ED", "FT"):  # echo off first: later replies are then bare
+            reply = await self._startup_exchange(name)
+            if not reply.ok:
+                self._log().warning("FLIR PTU on %s: %s refused: %s", self.link, name, reply.text)
+        pan_res = await self._startup_number("PR")
+        tilt_res = await self._startup_number("TR")
+        if not (pan_res > 0 and tilt_res > 0):
+            raise ConnectionError(
+                f"FLIR PTU on {self.link}: bad resolution {pan_res:g}/{tilt_res:g} arcsec"
+            )
+        self.resolution = (pan_res, tilt_res)
+        lim = [round(await self._startup_number(q)) for q in ("PN", "PX", "TN", "TX")]
+        if not (lim[0] <= lim[1] and lim[2] <= lim[3]):
+            raise ConnectionError(f"FLIR PTU on {self.link}: bad limits {lim}")
+        self.limits = (lim[0], lim[1], lim[2], lim[3])
+        for name, speed, res in (
+            ("PS", self.pan_speed, pan_res),
+            ("TS", self.tilt_speed, tilt_res),
+        ):
+            if speed is not None:
+                counts = max(1, angle_to_counts(speed, res, 1))
+                reply = await self._startup_exchange(name, counts)
+                if not reply.ok:
+                    raise ConnectionError(
+                        f"FLIR PTU on {self.link}: {name}{counts} refused: {reply.text}"
+                    )
+        await self._query_position(startup=True)
+
+    async def _startup_exchange(self, name: str, value: int | None = None) -> Reply:
+        try:
+            return await self._exchange(name, value)
+        except _Timeout:
+            raise ConnectionError(
+                f"FLIR PTU on {self.link}: no reply to {name} within {self.timeout_s:g} s"
+            ) from None
+        except _LinkLost as e:
+            raise ConnectionError(f"FLIR PTU on {self.link}: {e}") from None
+
+    async def _startup_number(self, name: str) -> float:
+        reply = await self._startup_exchange(name)
+        try:
+            return reply_number(reply)
+        except ValueError:
+            raise ConnectionError(
+                f"FLIR PTU on {self.link}: unusable reply to {name}: "
+                f"{'*' if reply.ok else '!'} {reply.text}"
+            ) from None
+
+    # ------------------------------------------------------------------ the poll task
+
+    async def _run(self) -> None:
+        next_t = time.monotonic()
+        while True:
+            period = self.period_s
+            try:
+                await self._write_target()
+                await self._query_position()
+            except _Timeout:
+                self._publish_fault()
+            except _LinkLost as e:
+                self._link_fault = f"link lost: {e}"
+                self._publish_fault()
+                period = max(period, 1.0)  # nothing to do but report, once a second
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < 0:
+                next_t, delay = time.monotonic(), 0.0
+            await asyncio.sleep(delay)
+
+    async def _write_target(self) -> None:
+        if self._target is None or self._link_fault:
+            return  # never a position the bridge did not ask for
+        pan_c = self._clip(angle_to_counts(self._target[0], self.resolution[0], self.pan_sign), 0)
+        tilt_c = self._clip(angle_to_counts(self._target[1], self.resolution[1], self.tilt_sign), 1)
+        for axis, name, counts in ((0, "PP", pan_c), (1, "TP", tilt_c)):
+            if self._written[axis] == counts:
+                continue
+            self.sent += 1
+            reply = await self._exchange(name, counts)  # _Timeout: retried next cycle
+            self._written[axis] = counts
+            self._cmd_error[axis] = "" if reply.ok else reply.text
+
+    async def _query_position(self, startup: bool = False) -> None:
+        values: list[float] = []
+        for name in ("PP", "TP"):
+            reply = await (self._startup_exchange(name) if startup else self._exchange(name))
+            try:
+                values.append(reply_number(reply))
+            except ValueError:
+                if reply.ok:
+                    self.malformed += 1
+                    self._query_error = f"unreadable {name} reply"
+                else:
+                    self._query_error = reply.text
+                if startup:
+                    raise ConnectionError(
+                        f"FLIR PTU on {self.link}: unusable reply to {name}: {reply.text}"
+                    ) from None
+                self._publish_fault()
+                return
+        self._query_error = ""
+        pan = counts_to_angle(values[0], self.resolution[0], self.pan_sign)
+        tilt = counts_to_angle(values[1], self.resolution[1], self.tilt_sign)
+        now = time.monotonic()
+        pan_rate = tilt_rate = 0.0
+        if self._last_meas is not None and now > self._last_meas[0]:
+            dt = now - self._last_meas[0]
+            pan_rate = (pan - self._last_meas[1]) / dt
+            tilt_rate = (tilt - self._last_meas[2]) / dt
+        self._last_meas = (now, pan, tilt)
+        self._publish(pan, tilt, pan_rate, tilt_rate)
+
+    def _clip(self, counts: int, axis: int) -> int:
+        lo, hi = self.limits[2 * axis], self.limits[2 * axis + 1]
+        return min(max(counts, lo), hi)
+
+    # ------------------------------------------------------------------ state
+
+    def _fault(self) -> str:
+        if self._link_fault:
+            return self._link_fault
+        if self._silent:
+            age = time.monotonic() - self._last_reply
+            return f"no reply for {age:.1f} s"
+        errs = [e for e in (*self._cmd_error, self._query_error) if e]
+        return f"device error: {errs[0]}" if errs else ""
+
+    def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
+        self._state = HeadState(
+            stamp_ns=self._bridge.clock.now_ns(),
+            pan=pan,
+            tilt=tilt,
+            pan_rate=pan_rate,
+            tilt_rate=tilt_rate,
+            fault=self._fault(),
+        )
+        self._fresh = True
+
+    def _publish_fault(self) -> None:
+        """A state with the last measured angles (no rates) and the current fault."""
+        if self._last_meas is not None:
+            self._publish(self._last_meas[1], self._last_meas[2], 0.0, 0.0)
+
+    def _log(self) -> Any:
+        return self._bridge.log
+
+    # ------------------------------------------------------------------ link
+
+    async def _exchange(self, name: str, value: int | None = None) -> Reply:
+        """Write one command, return its reply; ``_Timeout`` after ``timeout_s``."""
+        assert self._writer is not None
+        if self._resync:
+            await self._drain_quiet()
+        data = encode_command(name, value)
+        deadline = time.monotonic() + self.timeout_s
+        try:
+            self._writer.write(data)
+            await asyncio.wait_for(self._writer.drain(), self.timeout_s)
+        except TimeoutError:
+            self._timed_out()
+        except (OSError, RuntimeError) as e:
+            raise _LinkLost(str(e) or type(e).__name__) from None
+        pending = data[:-1].decode("ascii")
+        while True:
+            line = await self._read_line(deadline)
+            if line is None:
+                self._timed_out()
+            if not line.strip():
+                continue
+            reply = decode_line(line, pending)
+            if reply is None:
+                if not self._seen_reply and _is_text(line):
+                    self.unsolicited += 1
+                    self._log().info("FLIR PTU on %s says: %r", self.link, line)
+                else:
+                    self.malformed += 1
+                    self._log().debug("FLIR PTU on %s: skipped %r", self.link, line)
+                continue
+            self._seen_reply = True
+            self.replies += 1
+            self._silent = False
+            self._last_reply = time.monotonic()
+            if not reply.ok:
+                self.errors += 1
+                self._log().warning("FLIR PTU on %s: %s -> ! %s", self.link, pending, reply.text)
+            return reply
+
+    def _timed_out(self) -> NoReturn:
+        self.timeouts += 1
+        self._resync = True
+        if not self._silent:
+            self._silent = True
+            if not self._seen_reply:
+                self._last_reply = time.monotonic() - self.timeout_s
+        raise _Timeout
+
+    async def _read_line(self, deadline: float) -> bytes | None:
+        """The next line (without CR LF), or None at ``deadline`` (time.monotonic)."""
+        assert self._reader is not None
+        while True:
+            nl = self._buf.find(b"\n")
+            if nl >= 0:
+                line = bytes(self._buf[:nl]).rstrip(b"\r")
+                del self._buf[: nl + 1]
+                if len(line) > MAX_LINE:
+                    self.malformed += 1
+                    continue
+                return line
+            if len(self._buf) > MAX_LINE:
+                self.malformed += 1
+                self._buf.clear()
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            try:
+                chunk = await asyncio.wait_for(self._reader.read(512), remaining)
+            except TimeoutError:
+                return None
+            except (OSError, RuntimeError) as e:
+                raise _LinkLost(str(e) or type(e).__name__) from None
+            if not chunk:
+                raise _LinkLost("end of file")
+            self._buf += chunk
+
+    async def _drain_quiet(self) -> None:
+        """Discard input until none arrives for a short while (late replies)."""
+        assert self._reader is not None
+        quiet = min(0.05, self.timeout_s / 4)
+        end = time.monotonic() + self.timeout_s
+        self._buf.clear()
+        while time.monotonic() < end:
+            try:
+                chunk = await asyncio.wait_for(self._reader.read(512), quiet)
+            except TimeoutError:
+                break
+            except (OSError, RuntimeError) as e:
+                raise _LinkLost(str(e) or type(e).__name__) from None
+            if not chunk:
+                raise _LinkLost("end of file")
+        self._resync = False
+
+    async def _close_link(self) -> None:
+        writer, self._writer, self._reader = self._writer, None, None
+        if writer is None:
+            return
+        writer.close()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(writer.wait_closed(), self.timeout_s)
