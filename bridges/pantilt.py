@@ -29,6 +29,8 @@ DRIVERS: dict[str, str] = {
     "sim": "bridges.drivers.head_sim:SimHeadDriver",
     "flir-ptu": "bridges.drivers.flir_ptu:FlirPtuDriver",
     "pelco-d": "bridges.drivers.pelco_d:PelcoDDriver",
+    "visca": "bridges.drivers.visca:ViscaDriver",
+    "mavlink-gimbal": "bridges.drivers.mavlink_gimbal:MavlinkGimbalDriver",
 }
 
 

@@ -1,0 +1,747 @@
+"""The VISCA driver: a Sony VISCA pan-tilt head, over a serial line or over IP (UDP 52381).
+
+VISCA frames (one camera, address ``x`` = 1..7; the camera replies from
+``y = x + 8``, so camera 1 answers with header byte ``0x90``)::
+
+    absolute pan-tilt  8x 01 06 02 VV WW 0Y 0Y 0Y 0Y 0Z 0Z 0Z 0Z FF
+    home               8x 01 06 04 FF
+    pan-tilt inquiry   8x 09 06 12 FF  ->  y0 50 0p 0p 0p 0p 0t 0t 0t 0t FF
+    ACK                y0 4z FF        (z: the socket the command runs in)
+    completion         y0 5z FF
+    error              y0 6z ee FF     (ee: 01 message length, 02 syntax,
+                                        03 buffer full, 04 cancelled,
+                                        05 no socket, 41 not executable)
+
+``VV`` is the pan speed (1..0x18), ``WW`` the tilt speed (1..0x17; 0x14 is the
+maximum on some models, hence the default), ``Y``/``Z`` the pan/tilt position
+as a signed 16-bit count, one nibble per byte, most significant first.
+
+Links (:func:`bridges.drivers.links.parse_link`):
+
+- a serial path (``/dev/ttyUSB0``): raw frames, each ending with ``0xFF``, at
+  ``baudrate`` (9600, 8N1). ``tcp:HOST:PORT`` is treated the same way (raw
+  VISCA on TCP, e.g. a serial-to-Ethernet converter);
+- ``udp:HOST:52381``: Sony VISCA over IP. Each datagram starts with an
+  8-byte big-endian header: payload type (``0x0100`` command, ``0x0110``
+  inquiry, ``0x0111`` reply, ``0x0200`` control, ``0x0201`` control reply),
+  payload length (2 bytes) and a sequence number (4 bytes). The driver resets
+  the sequence at start (control payload ``0x01``, the datagram
+  ``02 00 00 01 00 00 00 01 01`` as the visca-over-ip library sends it),
+  numbers every request from 1, matches replies by sequence number, and resends
+  a request that gets no answer within ``reply_timeout_s`` (100 ms) up to
+  ``retries`` times with the same number.
+
+Units and signs. Device positions are counts; how many per degree is model
+specific, hence ``pan_counts_per_deg`` and ``tilt_counts_per_deg``. The
+defaults are from the Sony EVI-D70 position table (pan -170..+170 deg =
+0xF725..0x08DB, so 2267/170 = 13.34 counts/deg; tilt -30..+90 deg =
+0xFE70..0x04B0, so 1200/90 = 13.33 counts/deg); other models differ, read
+the pan-tilt position table of your camera's technical manual. On Sony heads
+pan counts grow to the RIGHT and tilt counts UP, while damn's pan is positive
+LEFT and tilt positive DOWN, hence ``pan_sign = tilt_sign = -1``::
+
+    counts = round(sign * degrees(angle) * counts_per_deg)
+    angle  = sign * radians(counts / counts_per_deg)
+
+Behavior. :meth:`ViscaDriver.open` checks that the head answers (the IP
+sequence reset, then one pan-tilt inquiry answered with a position) within
+``timeout_s``, else ``ConnectionError``. One task then, at ``rate_hz``,
+writes the newest target when it differs from the last one the head
+acknowledged (and only then: no position is ever sent that :meth:`send` did
+not ask for) and asks for the position. Garbage, unparseable and wrong-length
+replies are counted (``malformed``) and skipped, resynchronising on the
+``0xFF`` terminator and the reply header byte; error replies are counted
+(``errors``) and reported in ``HeadState.fault`` ("device error: syntax");
+after ``fault_after_s`` without any valid reply the fault reads "no valid
+reply for 1.2 s" (and the last measured angles are republished with it).
+Close leaves the head holding where it is (``on_close="hold"``) or sends it
+home (``"home"``), unless the bridge handed over to a replacement.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import struct
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+from bridges.drivers.links import Datagram, Link, open_datagram, open_stream, parse_link
+from damn.messages import HeadState
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+log = logging.getLogger("damn.bridge.visca")
+
+VISCA_IP_PORT = 52381
+TERMINATOR = 0xFF
+MAX_FRAME = 16
+"""Longest VISCA message (bytes, terminator included); longer runs are garbage."""
+
+PAN_SPEED_MAX = 0x18
+TILT_SPEED_MAX = 0x17
+
+# VISCA over IP payload types
+PT_COMMAND = 0x0100
+PT_INQUIRY = 0x0110
+PT_REPLY = 0x0111
+PT_CONTROL = 0x0200
+PT_CONTROL_REPLY = 0x0201
+IP_HEADER = struct.Struct(">HHI")
+CONTROL_RESET = b"\x01"
+CONTROL_ERR_SEQUENCE = b"\x0f\x01"
+CONTROL_ERR_MESSAGE = b"\x0f\x02"
+
+ERRORS: dict[int, str] = {
+    0x01: "message length",
+    0x02: "syntax",
+    0x03: "buffer full",
+    0x04: "cancelled",
+    0x05: "no socket",
+    0x41: "not executable",
+    0x0F01: "sequence number",  # VISCA over IP control replies 0F 01 / 0F 02
+    0x0F02: "message",
+}
+RETRY_NEXT_CYCLE = frozenset({0x03, 0x05})
+"""Errors after which the same target is written again on the next cycle."""
+ERROR_RETRY_S = 1.0
+"""After any other error reply, the same target is written again no sooner than this."""
+
+EVI_D70_PAN_COUNTS_PER_DEG = 0x08DB / 170.0
+EVI_D70_TILT_COUNTS_PER_DEG = 0x04B0 / 90.0
+
+ReplyKind = Literal["ack", "done", "error", "position", "other"]
+
+
+# --------------------------------------------------------------------------- codec
+
+
+def _check_address(address: int) -> None:
+    if not 1 <= address <= 7:
+        raise ValueError(f"address must be in 1..7, got {address!r}")
+
+
+def _nibbles(value: int) -> bytes:
+    u = value & 0xFFFF
+    return bytes(((u >> 12) & 0xF, (u >> 8) & 0xF, (u >> 4) & 0xF, u & 0xF))
+
+
+def _from_nibbles(data: bytes) -> int | None:
+    if len(data) != 4 or any(b > 0x0F for b in data):
+        return None
+    u = (data[0] << 12) | (data[1] << 8) | (data[2] << 4) | data[3]
+    return u - 0x10000 if u & 0x8000 else u
+
+
+def encode_absolute(
+    address: int, pan: int, tilt: int, pan_speed: int = PAN_SPEED_MAX, tilt_speed: int = 0x14
+) -> bytes:
+    """``8x 01 06 02 VV WW 0Y0Y0Y0Y 0Z0Z0Z0Z FF``: go to (pan, tilt) counts (signed 16-bit)."""
+    _check_address(address)
+    if not 1 <= pan_speed <= PAN_SPEED_MAX:
+        raise ValueError(f"pan_speed must be in 1..0x18, got {pan_speed!r}")
+    if not 1 <= tilt_speed <= TILT_SPEED_MAX:
+        raise ValueError(f"tilt_speed must be in 1..0x17, got {tilt_speed!r}")
+    for name, v in (("pan", pan), ("tilt", tilt)):
+        if not -0x8000 <= v <= 0x7FFF:
+            raise ValueError(f"{name} must be a signed 16-bit count, got {v!r}")
+    return (
+        bytes((0x80 | address, 0x01, 0x06, 0x02, pan_speed, tilt_speed))
+        + _nibbles(pan)
+        + _nibbles(tilt)
+        + bytes((TERMINATOR,))
+    )
+
+
+def encode_home(address: int) -> bytes:
+    """``8x 01 06 04 FF``: pan-tilt home (0, 0)."""
+    _check_address(address)
+    return bytes((0x80 | address, 0x01, 0x06, 0x04, TERMINATOR))
+
+
+def encode_inquiry(address: int) -> bytes:
+    """``8x 09 06 12 FF``: pan-tilt position inquiry."""
+    _check_address(address)
+    return bytes((0x80 | address, 0x09, 0x06, 0x12, TERMINATOR))
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """A decoded VISCA reply: ``kind``, the socket, the error code, the position (counts)."""
+
+    kind: ReplyKind
+    address: int
+    socket: int = 0
+    code: int = 0
+    pan: int = 0
+    tilt: int = 0
+
+    @property
+    def error(self) -> str:
+        """The error's name ("syntax", ...), or ``code 0x..`` for an unknown code."""
+        return ERRORS.get(self.code, f"code 0x{self.code:02x}")
+
+
+def is_reply_header(byte: int) -> bool:
+    """``y0`` with y = 9..F: a reply from camera 1..7."""
+    return byte >= 0x90 and byte & 0x0F == 0
+
+
+def decode_reply(frame: bytes) -> Reply | None:
+    """Decode one reply frame (header to ``FF``); None when malformed or wrong-length.
+
+    Only pan-tilt position inquiry replies are understood as data: any other
+    ``y0 50 ...`` longer than a completion is a wrong-length reply (None).
+    """
+    n = len(frame)
+    if n < 3 or frame[-1] != TERMINATOR or not is_reply_header(frame[0]):
+        return None
+    if any(b == TERMINATOR for b in frame[1:-1]):
+        return None
+    address = (frame[0] >> 4) - 8
+    kind_nibble, socket = frame[1] >> 4, frame[1] & 0x0F
+    if kind_nibble == 0x4 and n == 3:
+        return Reply("ack", address, socket)
+    if kind_nibble == 0x5:
+        if n == 3:
+            return Reply("done", address, socket)
+        if n == 11 and socket == 0:
+            pan, tilt = _from_nibbles(frame[2:6]), _from_nibbles(frame[6:10])
+            if pan is None or tilt is None:
+                return None
+            return Reply("position", address, 0, pan=pan, tilt=tilt)
+        return None
+    if kind_nibble == 0x6 and n == 4:
+        return Reply("error", address, socket, code=frame[2])
+    if kind_nibble in (0x3, 0x0) and n <= 4:
+        return Reply("other", address, socket)  # network change, address set, IF_Clear
+    return None
+
+
+class Framer:
+    """Splits a byte stream into frames ending with ``0xFF``, resynchronising on garbage.
+
+    Every returned frame starts with a reply header byte. Bytes before the last
+    header byte of a frame, frames with no header and runs longer than
+    :data:`MAX_FRAME` without a terminator are dropped and counted in ``garbage``.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.garbage = 0
+
+    def feed(self, data: bytes) -> list[bytes]:
+        self._buf += data
+        out: list[bytes] = []
+        while True:
+            end = self._buf.find(TERMINATOR)
+            if end < 0:
+                if len(self._buf) > MAX_FRAME:
+                    self.garbage += 1
+                    self._buf.clear()
+                return out
+            raw = bytes(self._buf[: end + 1])
+            del self._buf[: end + 1]
+            start = max((i for i, b in enumerate(raw[:-1]) if is_reply_header(b)), default=-1)
+            if start < 0:
+                self.garbage += 1
+                continue
+            if start > 0:
+                self.garbage += 1
+            out.append(raw[start:])
+
+
+def encode_ip(payload_type: int, seq: int, payload: bytes) -> bytes:
+    """A VISCA-over-IP datagram: the 8-byte header, then the payload."""
+    return IP_HEADER.pack(payload_type, len(payload), seq & 0xFFFFFFFF) + payload
+
+
+def decode_ip(datagram: bytes) -> tuple[int, int, bytes] | None:
+    """``(payload_type, seq, payload)``, or None when the header does not match the length."""
+    if len(datagram) < IP_HEADER.size:
+        return None
+    ptype, length, seq = IP_HEADER.unpack_from(datagram)
+    payload = datagram[IP_HEADER.size :]
+    if length != len(payload) or length == 0:
+        return None
+    return ptype, seq, payload
+
+
+SEQUENCE_RESET = encode_ip(PT_CONTROL, 1, CONTROL_RESET)
+"""``02 00 00 01 00 00 00 01 01``: reset the camera's sequence counter."""
+
+
+def angle_to_counts(angle: float, counts_per_deg: float, sign: int) -> int:
+    """Our angle (rad) -> device counts, clamped to signed 16 bits."""
+    c = round(sign * math.degrees(angle) * counts_per_deg)
+    return max(-0x8000, min(0x7FFF, c))
+
+
+def counts_to_angle(counts: int, counts_per_deg: float, sign: int) -> float:
+    """Device counts -> our angle (rad)."""
+    return sign * math.radians(counts / counts_per_deg) + 0.0  # no -0.0
+
+
+# --------------------------------------------------------------------------- transports
+
+
+class _Channel:
+    """One request at a time: write a frame, return the matching reply or None."""
+
+    def __init__(self, driver: ViscaDriver) -> None:
+        self.d = driver
+
+    async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
+        raise NotImplementedError
+
+    async def start(self, deadline: float) -> str:
+        """Start-up handshake before the first inquiry ("" when done, else why not)."""
+        return ""
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+
+class _StreamChannel(_Channel):
+    def __init__(
+        self, driver: ViscaDriver, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        super().__init__(driver)
+        self.reader = reader
+        self.writer = writer
+        self.framer = Framer()
+        self.pending: list[bytes] = []
+
+    async def _frames(self, timeout: float) -> Iterable[bytes] | None:
+        if self.pending:
+            frames, self.pending = self.pending, []
+            return frames
+        try:
+            data = await asyncio.wait_for(self.reader.read(256), timeout)
+        except TimeoutError:
+            return None
+        if not data:
+            raise ConnectionError("link closed by the device")
+        before = self.framer.garbage
+        frames = self.framer.feed(data)
+        self.d.malformed += self.framer.garbage - before
+        return frames
+
+    async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
+        self.writer.write(frame)
+        deadline = time.monotonic() + self.d.reply_timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            frames = await self._frames(remaining)
+            if frames is None:
+                break
+            it = iter(frames)
+            for raw in it:
+                r = self.d._decoded(raw)
+                if r is not None and self.d._answers(r, inquiry):
+                    self.pending.extend(it)  # keep what came after for the next read
+                    return r
+        return None
+
+    async def close(self) -> None:
+        self.writer.close()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(self.writer.wait_closed(), 1.0)
+
+
+class _IpChannel(_Channel):
+    def __init__(self, driver: ViscaDriver, dg: Datagram) -> None:
+        super().__init__(driver)
+        self.dg = dg
+        self.seq = 1
+        self.need_reset = False
+
+    def _datagram(self, data: bytes) -> tuple[int, int, Reply | None] | None:
+        """(type, seq, reply) of a valid datagram (reply None: a sequence reset
+        acknowledged); None, counted, when malformed."""
+        parsed = decode_ip(data)
+        if parsed is None or parsed[0] not in (PT_REPLY, PT_CONTROL_REPLY):
+            self.d.malformed += 1
+            return None
+        ptype, seq, payload = parsed
+        if ptype == PT_REPLY:
+            r = self.d._decoded(payload)
+            return None if r is None else (ptype, seq, r)
+        if payload == CONTROL_RESET:
+            self.d._alive()
+            return ptype, seq, None
+        if payload in (CONTROL_ERR_SEQUENCE, CONTROL_ERR_MESSAGE):
+            self.d._alive()
+            self.d.replies += 1
+            if payload == CONTROL_ERR_SEQUENCE:
+                self.need_reset = True
+            code = int.from_bytes(payload, "big")
+            return ptype, seq, Reply("error", self.d.address, code=code)
+        self.d.malformed += 1
+        return None
+
+    async def _exchange(
+        self, msg: bytes, seq: int, *, control: bool = False, inquiry: bool = False
+    ) -> Reply | bool | None:
+        for _ in range(1 + self.d.retries):
+            self.dg.send(msg)
+            deadline = time.monotonic() + self.d.reply_timeout_s
+            while (remaining := deadline - time.monotonic()) > 0:
+                data = await self.dg.recv(remaining)
+                if data is None:
+                    break
+                got = self._datagram(data)
+                if got is None:
+                    continue
+                ptype, rseq, r = got
+                if control:
+                    if ptype == PT_CONTROL_REPLY and r is None:
+                        return True
+                    continue
+                if r is None:
+                    continue
+                if rseq != seq:
+                    if r.kind != "done":
+                        self.d.stale += 1
+                    continue
+                if self.d._answers(r, inquiry):
+                    return r
+        return None
+
+    async def start(self, deadline: float) -> str:
+        while time.monotonic() < deadline:
+            if await self._exchange(SEQUENCE_RESET, 1, control=True):
+                self.seq = 1
+                self.need_reset = False
+                return ""
+        return "no reply to the VISCA-over-IP sequence reset"
+
+    async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
+        if self.need_reset and await self._exchange(SEQUENCE_RESET, 1, control=True):
+            self.seq = 1
+            self.need_reset = False
+        seq = self.seq
+        self.seq = (self.seq + 1) & 0xFFFFFFFF or 1
+        ptype = PT_INQUIRY if inquiry else PT_COMMAND
+        r = await self._exchange(encode_ip(ptype, seq, frame), seq, inquiry=inquiry)
+        return r if isinstance(r, Reply) else None
+
+    async def close(self) -> None:
+        self.dg.close()
+
+
+# --------------------------------------------------------------------------- driver
+
+
+class ViscaDriver:
+    """A VISCA pan-tilt head (absolute positioning), over serial or VISCA over IP.
+
+    Parameters (all keyword): ``link`` (a serial path, ``tcp:HOST:PORT`` for
+    raw VISCA on TCP, or ``udp:HOST:52381`` for VISCA over IP), ``address``
+    (camera 1..7, 1), ``baudrate`` (serial, 9600), ``pan_speed`` (1..0x18,
+    0x18), ``tilt_speed`` (1..0x17, 0x14), ``pan_counts_per_deg`` /
+    ``tilt_counts_per_deg`` (EVI-D70 defaults, 13.34 / 13.33),
+    ``pan_sign`` / ``tilt_sign`` (-1 / -1: Sony pan right and tilt up are
+    positive), ``rate_hz`` (inquiry rate, 10), ``timeout_s`` (start-up, 1.0),
+    ``reply_timeout_s`` (per request, 0.1), ``retries`` (IP resends, 2),
+    ``fault_after_s`` (silence before "no valid reply", 1.0), ``on_close``
+    (``"hold"`` or ``"home"``), ``local_port`` (UDP source port, 0: any).
+    """
+
+    def __init__(
+        self,
+        *,
+        link: str,
+        address: int = 1,
+        baudrate: int = 9600,
+        pan_speed: int = PAN_SPEED_MAX,
+        tilt_speed: int = 0x14,
+        pan_counts_per_deg: float = EVI_D70_PAN_COUNTS_PER_DEG,
+        tilt_counts_per_deg: float = EVI_D70_TILT_COUNTS_PER_DEG,
+        pan_sign: int = -1,
+        tilt_sign: int = -1,
+        rate_hz: float = 10.0,
+        timeout_s: float = 1.0,
+        reply_timeout_s: float = 0.1,
+        retries: int = 2,
+        fault_after_s: float = 1.0,
+        on_close: Literal["hold", "home"] = "hold",
+        local_port: int = 0,
+    ) -> None:
+        self.link: Link = parse_link(link)
+        _check_address(address)
+        if not 1 <= pan_speed <= PAN_SPEED_MAX:
+            raise ValueError(f"pan_speed must be in 1..0x18, got {pan_speed!r}")
+        if not 1 <= tilt_speed <= TILT_SPEED_MAX:
+            raise ValueError(f"tilt_speed must be in 1..0x17, got {tilt_speed!r}")
+        for name, v in (
+            ("pan_counts_per_deg", pan_counts_per_deg),
+            ("tilt_counts_per_deg", tilt_counts_per_deg),
+            ("rate_hz", rate_hz),
+            ("timeout_s", timeout_s),
+            ("reply_timeout_s", reply_timeout_s),
+            ("fault_after_s", fault_after_s),
+        ):
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if pan_sign not in (-1, 1):
+            raise ValueError(f"pan_sign must be 1 or -1, got {pan_sign!r}")
+        if tilt_sign not in (-1, 1):
+            raise ValueError(f"tilt_sign must be 1 or -1, got {tilt_sign!r}")
+        if not (isinstance(retries, int) and 0 <= retries <= 10):
+            raise ValueError(f"retries must be an int in 0..10, got {retries!r}")
+        if on_close not in ("hold", "home"):
+            raise ValueError(f"on_close must be 'hold' or 'home', got {on_close!r}")
+        if not (isinstance(baudrate, int) and baudrate > 0):
+            raise ValueError(f"baudrate must be a positive int, got {baudrate!r}")
+        if not (isinstance(local_port, int) and 0 <= local_port < 65536):
+            raise ValueError(f"local_port must be in 0..65535, got {local_port!r}")
+        self.address = address
+        self.baudrate = baudrate
+        self.pan_speed = pan_speed
+        self.tilt_speed = tilt_speed
+        self.pan_counts_per_deg = float(pan_counts_per_deg)
+        self.tilt_counts_per_deg = float(tilt_counts_per_deg)
+        self.pan_sign = pan_sign
+        self.tilt_sign = tilt_sign
+        self.period_s = 1.0 / rate_hz
+        self.timeout_s = float(timeout_s)
+        self.reply_timeout_s = float(reply_timeout_s)
+        self.retries = retries if self.link.kind == "udp" else 0
+        self.fault_after_s = float(fault_after_s)
+        self.on_close = on_close
+        self.local_port = local_port
+
+        self._bridge: Any = None
+        self._chan: _Channel | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._wake = asyncio.Event()
+        self._target: tuple[int, int] | None = None  # counts, newest from send()
+        self._acked: tuple[int, int] | None = None  # the last target the head acknowledged
+        self._retry_at = 0.0
+        self._last_ok = 0.0  # monotonic time of the last valid reply
+        self._cmd_fault = ""
+        self._inq_fault = ""
+        self._measured: tuple[int, float, float] | None = None  # stamp_ns, pan, tilt
+        self._state: HeadState | None = None
+        self._state_new = False
+        # counters
+        self.replies = 0
+        self.malformed = 0
+        self.timeouts = 0
+        self.errors = 0
+        self.sent = 0
+        self.completions = 0
+        self.stale = 0
+
+    # ------------------------------------------------------------------ HeadDriver
+
+    async def open(self, bridge: Any) -> None:
+        """Open the link, check the head answers within ``timeout_s``, start the task."""
+        self._bridge = bridge
+        deadline = time.monotonic() + self.timeout_s
+        if self.link.kind == "udp":
+            dg = await open_datagram(self.link, local_port=self.local_port)
+            self._chan = _IpChannel(self, dg)
+        else:
+            reader, writer = await open_stream(
+                self.link, baudrate=self.baudrate, timeout=self.timeout_s
+            )
+            self._chan = _StreamChannel(self, reader, writer)
+        try:
+            why = await self._chan.start(deadline)
+            if not why:
+                why = await self._first_position(deadline)
+            if why:
+                raise ConnectionError(f"VISCA head at {self.link}: {why}")
+        except BaseException:
+            await self._chan.close()
+            self._chan = None
+            raise
+        self._wake = asyncio.Event()
+        self._task = asyncio.create_task(self._run(), name=f"visca-{bridge.name}")
+        bridge.log.info("VISCA head %d on %s", self.address, self.link)
+
+    async def _first_position(self, deadline: float) -> str:
+        assert self._chan is not None
+        why = f"no reply within {self.timeout_s:g} s"
+        while time.monotonic() < deadline:
+            r = await self._chan.request(encode_inquiry(self.address), inquiry=True)
+            if r is None:
+                continue
+            if r.kind == "position":
+                self._measure(r)
+                return ""
+            why = f"device error: {r.error} (to the pan-tilt inquiry)"
+            await asyncio.sleep(min(self.reply_timeout_s, max(0.0, deadline - time.monotonic())))
+        return why
+
+    def send(self, pan: float, tilt: float, now_ns: int) -> None:
+        """Keep the newest target (rad); the task writes it. Never blocks."""
+        if not (math.isfinite(pan) and math.isfinite(tilt)):
+            return
+        self._target = (
+            angle_to_counts(pan, self.pan_counts_per_deg, self.pan_sign),
+            angle_to_counts(tilt, self.tilt_counts_per_deg, self.tilt_sign),
+        )
+        self._wake.set()
+
+    def poll_state(self) -> HeadState | None:
+        if not self._state_new:
+            return None
+        self._state_new = False
+        return self._state
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._task
+            self._task = None
+        if self._chan is None:
+            return
+        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        if self.on_close == "home" and not handed_over:
+            with contextlib.suppress(Exception):
+                if await self._chan.request(encode_home(self.address), inquiry=False):
+                    self.sent += 1
+        await self._chan.close()
+        self._chan = None
+
+    def info(self) -> dict[str, int | str]:
+        return {
+            "link": str(self.link),
+            "address": self.address,
+            "replies": self.replies,
+            "malformed": self.malformed,
+            "timeouts": self.timeouts,
+            "errors": self.errors,
+            "sent": self.sent,
+            "completions": self.completions,
+            "stale": self.stale,
+            "fault": self.fault(),
+        }
+
+    # ------------------------------------------------------------------ internals
+
+    def fault(self) -> str:
+        """ "" while the head answers as expected, else why not."""
+        silent = time.monotonic() - self._last_ok
+        if self._last_ok and silent > self.fault_after_s:
+            return f"no valid reply for {silent:.1f} s"
+        return self._cmd_fault or self._inq_fault
+
+    def _alive(self) -> None:
+        self._last_ok = time.monotonic()
+
+    def _decoded(self, raw: bytes) -> Reply | None:
+        """Decode and account for one reply frame; None when malformed or not for us."""
+        r = decode_reply(raw)
+        if r is None:
+            self.malformed += 1
+            return None
+        if r.address != self.address:
+            return None
+        self.replies += 1
+        self._alive()
+        if r.kind == "done":
+            self.completions += 1
+        return r
+
+    def _answers(self, r: Reply, inquiry: bool) -> bool:
+        """Whether ``r`` answers the request in flight (side effects for the others)."""
+        if inquiry:
+            if r.kind == "position":
+                return True
+            if r.kind == "error":
+                if r.socket == 0:
+                    return True
+                self._command_error(r)  # a command failing while it runs
+            return False
+        if r.kind in ("ack", "error"):
+            return True
+        return False
+
+    def _command_error(self, r: Reply) -> None:
+        self.errors += 1
+        self._cmd_fault = f"device error: {r.error}"
+        self._acked = None  # the head may not be where we asked: write it again
+        retry = self.period_s if r.code in RETRY_NEXT_CYCLE else ERROR_RETRY_S
+        self._retry_at = time.monotonic() + retry
+
+    def _measure(self, r: Reply) -> None:
+        now_ns = int(self._bridge.clock.now_ns())
+        pan = counts_to_angle(r.pan, self.pan_counts_per_deg, self.pan_sign)
+        tilt = counts_to_angle(r.tilt, self.tilt_counts_per_deg, self.tilt_sign)
+        pan_rate = tilt_rate = 0.0
+        if self._measured is not None and now_ns > self._measured[0]:
+            dt = (now_ns - self._measured[0]) / 1e9
+            pan_rate = (pan - self._measured[1]) / dt
+            tilt_rate = (tilt - self._measured[2]) / dt
+        self._measured = (now_ns, pan, tilt)
+        self._publish(now_ns, pan, tilt, pan_rate, tilt_rate)
+
+    def _publish(self, now_ns: int, pan: float, tilt: float, pr: float, tr: float) -> None:
+        self._state = HeadState(
+            stamp_ns=now_ns, pan=pan, tilt=tilt, pan_rate=pr, tilt_rate=tr, fault=self.fault()
+        )
+        self._state_new = True
+
+    async def _write_target(self, target: tuple[int, int]) -> None:
+        assert self._chan is not None
+        frame = encode_absolute(self.address, *target, self.pan_speed, self.tilt_speed)
+        self.sent += 1
+        r = await self._chan.request(frame, inquiry=False)
+        if r is None:
+            self.timeouts += 1  # unknown whether it ran: written again next cycle
+            self._retry_at = time.monotonic() + self.period_s
+        elif r.kind == "ack":
+            self._acked = target
+            self._cmd_fault = ""
+        else:
+            self._command_error(r)
+
+    async def _poll(self) -> None:
+        assert self._chan is not None
+        r = await self._chan.request(encode_inquiry(self.address), inquiry=True)
+        if r is None:
+            self.timeouts += 1
+        elif r.kind == "position":
+            self._inq_fault = ""
+            self._measure(r)
+            return
+        else:
+            self.errors += 1
+            self._inq_fault = f"device error: {r.error}"
+        # no fresh position: republish the last one with the fault
+        if self._measured is not None:
+            self._publish(int(self._bridge.clock.now_ns()), *self._measured[1:], 0.0, 0.0)
+
+    async def _run(self) -> None:
+        next_poll = time.monotonic()
+        while True:
+            self._wake.clear()
+            target = self._target
+            now = time.monotonic()
+            pending = target is not None and target != self._acked
+            try:
+                if pending and now >= self._retry_at:
+                    assert target is not None
+                    await self._write_target(target)
+                if time.monotonic() >= next_poll:
+                    next_poll = max(next_poll + self.period_s, time.monotonic())
+                    await self._poll()
+            except OSError as e:  # ConnectionError included
+                log.warning("VISCA link %s: %s", self.link, e)
+                if self._measured is not None:
+                    self._last_ok = min(self._last_ok, time.monotonic() - self.fault_after_s)
+                await asyncio.sleep(self.period_s)
+                continue
+            wake_at = next_poll
+            if self._target is not None and self._target != self._acked:
+                wake_at = min(wake_at, max(self._retry_at, time.monotonic()))
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), max(0.0, wake_at - time.monotonic()))
