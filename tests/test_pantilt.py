@@ -236,3 +236,62 @@ async def test_malformed_commands_never_move_the_head(port: int, tmp_path: Path)
         await wait_for(lambda: len(hw.items) >= n + 5, what="more commands")
         assert all(math.isfinite(m.pan) and (m.pan, m.tilt) == (0.0, 0.3) for m in hw.messages)
         assert all(abs(s.pan) < 1e-9 for s in states.messages)
+
+
+# =========================================================================== device drivers
+
+
+def _device(name: str, tcp: int, udp: int) -> tuple[list[str], dict[str, Any]]:
+    """The emulator's command line and the bridge's driver parameters for one protocol."""
+    if name == "flir-ptu":
+        return ["-m", "bridges.emulators.flir_ptu", "--tcp-port", str(tcp), "--banner"], {
+            "link": f"tcp:127.0.0.1:{tcp}"
+        }
+    if name == "pelco-d":
+        return ["-m", "bridges.emulators.pelco_d", "--udp-port", str(udp)], {
+            "link": f"udp:127.0.0.1:{udp}"
+        }
+    if name == "visca":
+        return ["-m", "bridges.emulators.visca", "--udp-port", str(udp)], {
+            "link": f"udp:127.0.0.1:{udp}"
+        }
+    return ["-m", "bridges.emulators.mavlink_gimbal", "--udp-port", str(udp)], {
+        "link": f"udp:127.0.0.1:{udp}"
+    }
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("driver", ["flir-ptu", "pelco-d", "visca", "mavlink-gimbal"])
+async def test_each_device_driver_aims_its_emulated_head_through_the_bridge(
+    driver: str, port: int, tmp_path: Path
+) -> None:
+    """The bridge process with a real device driver, its emulator as another process:
+    commands in on ``cmd/regard``, the measured angles back on ``state/head``; when the
+    device dies, the head's state says so."""
+    from .conftest import free_port
+    from .harness import free_udp_port
+
+    async with open_cluster(port, tmp_path) as c:
+        assert c.bus is not None
+        args, params = _device(driver, free_port(), free_udp_port())
+        emu = c.spawn("emulator", args)
+        await wait_for(lambda: "127.0.0.1" in emu.output(), what=f"{driver} emulator up")
+        states = Collector(c.bus, c.topics.state("head"), HeadState)
+        c.node("bridges.pantilt:PanTiltBridge", "head_bridge", driver=driver, **params)
+        await states.wait(lambda s: True, timeout=30, what=f"{driver}: first head state")
+        aim = asyncio.create_task(aim_forever(c.bus, c.topics.cmd("regard"), 0.5, 0.15))
+        try:
+            got = await states.wait(
+                lambda s: abs(s.pan - 0.5) < 0.01 and abs(s.tilt - 0.15) < 0.01,
+                timeout=30,
+                what=f"{driver}: the head at pan 0.5 (left), tilt 0.15 (down)",
+            )
+            assert got.fault == ""
+            c.kill(emu)
+            c.reap(emu)
+            dead = await states.wait(lambda s: s.fault != "", timeout=30, what="a fault")
+            assert math.isfinite(dead.pan) and math.isfinite(dead.tilt)
+        finally:
+            aim.cancel()
+        info = await info_of(c.transport)
+        assert info["driver.fault"] != "", info  # the bridge's status names the device's fault
