@@ -73,6 +73,13 @@ def test_footprint_clipped_at_range_and_turns_with_pan() -> None:
     m = HeadModel(height=2.0, range_max=8.0)
     fp = m.footprint(0.0, math.radians(30.0), samples=8)
     assert np.hypot(fp[:, 0], fp[:, 1]).max() == pytest.approx(8.0)
+    # The sampled outline is a simple polygon through the corners, counter-clockwise.
+    fine = HeadModel(height=2.0, range_max=100.0).footprint(0.0, math.radians(30.0), samples=4)
+    x, y = fine[:, 0], fine[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+    np.testing.assert_allclose(
+        fine[::4], [(1.678, -1.416), (11.343, -6.249), (11.343, 6.249), (1.678, 1.416)], atol=1e-3
+    )
     left = m.footprint(math.pi / 2, math.radians(30.0))
     np.testing.assert_allclose(left[:, 1], m.footprint(0.0, math.radians(30.0))[:, 0], atol=1e-9)
 

@@ -21,9 +21,13 @@ from numpy.typing import NDArray
 
 from damn.bus import Publisher, Subscription
 from damn.messages import (
+    MAX_REGION_POINTS,
+    MAX_REGIONS,
     GridVotes,
     Message,
     Pose2D,
+    Region,
+    RegionVotes,
     SpeedVotes,
     TurnVotes,
     VehicleState,
@@ -360,3 +364,51 @@ class GridBehavior(Behavior[NDArray[np.float64]]):
     def build(self, header: VoteHeader, result: NDArray[np.float64]) -> Message:
         x, y = self._axes
         return GridVotes(header=header, x=x, y=y, votes=self._clip(result, self.space))
+
+
+Polygon = Any
+"""A ground polygon: an (N >= 3, 2) array-like of world-frame (x, y) vertices, m."""
+
+
+class RegionBehavior(Behavior[list[tuple[Polygon, float]]]):
+    """A behavior that votes where on the ground a camera should (not) look.
+
+    ``vote`` returns a list of ``(polygon, value)``: world-frame polygons (an
+    (N >= 3, 2) array of (x, y), m) with a value in [-1, +1], or None. Each
+    vote replaces all of this behavior's previous regions at the
+    field-of-regard arbiter (:mod:`damn.arbiters.regard`, default name
+    ``regard``). Values out of range are clipped and counted; polygons that are
+    not finite or have fewer than 3 vertices are dropped and counted
+    (``regions_dropped``); beyond :data:`~damn.messages.MAX_REGIONS` regions or
+    :data:`~damn.messages.MAX_REGION_POINTS` vertices the rest is dropped.
+    """
+
+    default_arbiter = "regard"
+    vote_type = RegionVotes
+    space = None
+
+    def __init__(self, name: str, **kwargs: Any) -> None:
+        kwargs.setdefault("rate_hz", 2.0)
+        kwargs.setdefault("ttl_s", 2.0)
+        super().__init__(name, **kwargs)
+        self.regions_dropped = 0
+
+    def build(self, header: VoteHeader, result: list[tuple[Polygon, float]]) -> Message:
+        regions: list[Region] = []
+        points = 0
+        for polygon, value in result:
+            p = np.asarray(polygon, dtype=np.float64)
+            ok = p.ndim == 2 and p.shape[1] == 2 and len(p) >= 3 and bool(np.isfinite(p).all())
+            if not ok or not np.isfinite(value) or len(regions) >= MAX_REGIONS:
+                self.regions_dropped += 1
+                continue
+            if points + len(p) > MAX_REGION_POINTS:
+                self.regions_dropped += 1
+                continue
+            v = float(value)
+            if not -1.0 <= v <= 1.0:
+                self.votes_clipped += 1
+                v = min(max(v, -1.0), 1.0)
+            points += len(p)
+            regions.append(Region(points=pack_f32(p.ravel()), value=v))
+        return RegionVotes(header=header, regions=regions)

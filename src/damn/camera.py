@@ -121,9 +121,9 @@ class HeadModel:
         # Image-plane points (left, up), walking the border counter-clockwise seen
         # from above: bottom edge right->left is near, so go near-right, far-right...
         right = np.column_stack([-tu * np.ones_like(s), tv * s])  # up the right edge
-        top = np.column_stack([-tu * s, tv * np.ones_like(s)])  # far edge, right to left
+        top = np.column_stack([tu * s, tv * np.ones_like(s)])  # far edge, right to left
         left = np.column_stack([tu * np.ones_like(s), -tv * s])  # down the left edge
-        bottom = np.column_stack([tu * s, -tv * np.ones_like(s)])  # near edge, left to right
+        bottom = np.column_stack([-tu * s, -tv * np.ones_like(s)])  # near edge, left to right
         if samples == 1:
             img = np.array([[-tu, -tv], [-tu, tv], [tu, tv], [tu, -tv]])
         else:
