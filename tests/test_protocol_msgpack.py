@@ -365,6 +365,7 @@ BUILT: dict[str, dict[str, Any]] = {
         head_tilt=0.375,
         route_seen={"head": 0.75, "forward": 0.5},
         obstacles_seen_at_m={"head": 12.5},
+        area_seen_m2={"head": 250.5, "sweep": 300.0},
     ),
     "TeleopCommand": _m(
         "TeleopCommand", source="operator", stamp_ns=20, curvature=0.0625, speed=0.25

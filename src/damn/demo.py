@@ -205,7 +205,44 @@ def summarize(monitor: MissionMonitor, reason: str, scenario: str, wall_s: float
         "real_time_factor": last.real_time_factor if last else 0.0,
         "sim_held_s": last.held_s if last else 0.0,
         **steering_smoothness(log.curvatures),
+        **coverage(last),
     }
+
+
+def coverage(last: SimStatus | None) -> dict[str, Any]:
+    """The camera's coverage (simulator ground truth): per camera (``head``: the
+    field-of-regard arbiter's; ``forward``: fixed forward; ``sweep``: fixed sweep), the
+    fraction of the route seen before the vehicle got there, the mean distance at
+    which the obstacles were first seen, and the ground area seen."""
+    if last is None or not last.route_seen:
+        return {}
+    return {
+        "route_seen": dict(last.route_seen),
+        "obstacles_seen_at_m": dict(last.obstacles_seen_at_m),
+        "area_seen_m2": dict(last.area_seen_m2),
+    }
+
+
+def head_footprints(
+    dep: Deployment, statuses: list[SimStatus], every_s: float = 2.0
+) -> list[np.ndarray]:
+    """World footprints of the simulated head, one every ``every_s`` of the run."""
+    from damn.sim.head import world_footprint
+    from damn.sim.node import head_model
+
+    sim = next((p for p in dep.process if p.entry.endswith(":SimNode")), None)
+    if sim is None or not sim.params.get("head"):
+        return []
+    model = head_model(sim.params["head"])
+    out, last_t = [], -math.inf
+    for st in statuses:
+        t = st.stamp_ns / 1e9
+        if st.head_pan is None or st.head_tilt is None or t - last_t < every_s:
+            continue
+        last_t = t
+        p = st.pose
+        out.append(world_footprint(model, st.head_pan, st.head_tilt, p.x, p.y, p.theta))
+    return out
 
 
 def render_votes_png(report: ArbiterReport, path: Path) -> None:
@@ -284,7 +321,13 @@ async def run_demo(
     from damn.sim.render import render_trajectory_png
 
     png = out_dir / "trajectory.png"
-    render_trajectory_png(sc, traj, png, title=f"damn demo: {sc.name} ({reason})")
+    render_trajectory_png(
+        sc,
+        traj,
+        png,
+        title=f"damn demo: {sc.name} ({reason})",
+        footprints=head_footprints(dep, monitor.log.statuses),
+    )
     summary["trajectory_png"] = str(png)
     if monitor.log.last_turn is not None and monitor.log.last_turn.space is not None:
         votes_png = out_dir / "votes.png"

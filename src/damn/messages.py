@@ -506,6 +506,7 @@ class SimStatus(Message, frozen=True, kw_only=True):
     head_tilt: float | None = None
     route_seen: dict[str, float] = {}  # camera -> fraction of the route seen ahead in time
     obstacles_seen_at_m: dict[str, float] = {}  # camera -> mean distance obstacles were first seen
+    area_seen_m2: dict[str, float] = {}  # camera -> ground area it has seen so far
 
 
 class TeleopCommand(Message, frozen=True, kw_only=True):

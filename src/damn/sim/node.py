@@ -10,6 +10,10 @@ It plays the vehicle's hardware and the world around it:
   bridge reads back and republishes as ``state/<vehicle>``.
 - ``damn/<ns>/sensor/scan`` (RangeScan) and ``damn/<ns>/sim/status``
   (SimStatus: ground truth for progress display and scoring).
+- with ``head`` set: ``damn/<ns>/hw/<head_name>/cmd`` (PanTiltCommand, in) and
+  ``.../state`` (HeadState, out) — a rate-limited pan-tilt unit for the
+  pan-tilt bridge's ``sim`` driver — and coverage in SimStatus: what the head,
+  a fixed forward camera and a fixed sweep have seen (:mod:`damn.sim.head`).
 - ``damn/<ns>/clock`` (ClockTick) — the simulated clock. Every other process
   of a simulated deployment follows it (``DAMN_SIM_TIME=1``), so a run at 10x
   behaves like one at 1x. The simulator itself paces on the wall clock.
@@ -25,11 +29,16 @@ import math
 import time
 from typing import ClassVar
 
+import numpy as np
+
+from damn.camera import HeadModel
 from damn.clock import NS
 from damn.messages import (
     ArbiterReport,
     ClockTick,
     DriveCommand,
+    HeadState,
+    PanTiltCommand,
     Pose2D,
     RangeScan,
     SimStatus,
@@ -37,7 +46,28 @@ from damn.messages import (
     pack_f32,
 )
 from damn.node import Node
+from damn.sim.head import Coverage, SimHead, sweep_pan, world_footprint
 from damn.sim.world import World, load_scenario
+
+HEAD_DEFAULTS: dict[str, float] = {
+    "height": 1.5,
+    "mount_x": 0.0,
+    "mount_y": 0.0,
+    "hfov_deg": 60.0,
+    "vfov_deg": 40.0,
+    "range_min": 0.5,
+    "range_max": 25.0,
+    "pan_rate_dps": 90.0,
+    "tilt_rate_dps": 60.0,
+    "pan_limit_deg": 170.0,
+    "tilt_min_deg": -30.0,
+    "tilt_max_deg": 90.0,
+    "forward_tilt_deg": 20.0,
+    "sweep_deg": 60.0,
+    "sweep_period_s": 6.0,
+    "lead_m": 2.0,
+}
+"""The simulated head's parameters (``head = {...}`` of the sim process; degrees and m)."""
 
 
 class SimNode(Node):
@@ -63,6 +93,8 @@ class SimNode(Node):
         odom_noise: float = 0.0,
         max_lag_s: float | None = 0.3,
         max_hold_s: float = 1.0,
+        head: dict[str, float] | None = None,
+        head_name: str = "head",
     ) -> None:
         super().__init__(name, ns=ns)
         if not speedup > 0:
@@ -93,6 +125,37 @@ class SimNode(Node):
         self.steps = 0
         self._curvature = self._speed = 0.0  # the actuator command being held
         self._last_cmd_t = -math.inf  # simulated time of the last actuator command (s)
+        self.head_name = head_name
+        self.head: SimHead | None = None
+        if head is not None:
+            self._setup_head(head)
+
+    def _setup_head(self, params: dict[str, float]) -> None:
+        unknown = sorted(set(params) - set(HEAD_DEFAULTS))
+        if unknown:
+            raise ValueError(
+                f"head: unknown parameter {unknown[0]!r} (known: {sorted(HEAD_DEFAULTS)})"
+            )
+        p = {**HEAD_DEFAULTS, **{k: float(v) for k, v in params.items()}}
+        r = math.radians
+        self.head_model = head_model(p)
+        self.head = SimHead(
+            pan_rate=r(p["pan_rate_dps"]),
+            tilt_rate=r(p["tilt_rate_dps"]),
+            pan_min=-r(p["pan_limit_deg"]),
+            pan_max=r(p["pan_limit_deg"]),
+            tilt_min=r(p["tilt_min_deg"]),
+            tilt_max=r(p["tilt_max_deg"]),
+            tilt=r(p["forward_tilt_deg"]),
+        )
+        self.head_params = p
+        x0, y0, x1, y1 = self.scenario.bounds
+        margin = p["range_max"]
+        bounds = (x0 - margin, y0 - margin, x1 + margin, y1 + margin)
+        self.coverage = {name: Coverage(bounds) for name in ("head", "forward", "sweep")}
+        self.look_every = max(1, round(0.1 / self.dt))  # cameras look at 10 Hz
+        self._coverage_t: float | None = None
+        self._coverage: dict[str, dict[str, float]] = {}
 
     def info(self) -> dict[str, str]:
         return {
@@ -108,6 +171,11 @@ class SimNode(Node):
         self._state_pub = self.bus.publisher(t.hw(self.vehicle, "state"), VehicleState)
         self._scan_pub = self.bus.publisher(t.sensor("scan"), RangeScan)
         self._status_pub = self.bus.publisher(t.sim_status, SimStatus)
+        if self.head is not None:
+            self._head_cmd = self.bus.subscribe(
+                t.hw(self.head_name, "cmd"), PanTiltCommand, delivery="latest"
+            )
+            self._head_pub = self.bus.publisher(t.hw(self.head_name, "state"), HeadState)
         # The arbiters' reports tell how far behind simulated time the processes are.
         self._reports = self.bus.subscribe(f"{t.prefix}/report/*", ArbiterReport, delivery="latest")
         self.epoch_ns = time.time_ns()
@@ -130,6 +198,8 @@ class SimNode(Node):
             self._speed = 0.0  # the "controller" stops by itself without commands
         self.world.step(self.dt, self._curvature, self._speed)
         self.steps += 1
+        if self.head is not None:
+            self._step_head()
         self._publish_clock()
         if self.steps % self.state_every == 0:
             self._publish_state()
@@ -180,6 +250,54 @@ class SimNode(Node):
             elif self.steps % 20 == 0:
                 await asyncio.sleep(0)  # never starve the loop when running behind
 
+    def _step_head(self) -> None:
+        head = self.head
+        assert head is not None
+        fresh = self._head_cmd.drain()
+        if fresh:
+            cmd = fresh[-1][1]
+            head.command(cmd.pan, cmd.tilt)
+        head.step(self.dt)
+        if self.steps % self.state_every == 0:
+            p, t = head.rates
+            self._head_pub.publish(
+                HeadState(
+                    stamp_ns=self.sim_ns(), pan=head.pan, tilt=head.tilt, pan_rate=p, tilt_rate=t
+                )
+            )
+        if self.steps % self.look_every == 0:
+            s, hp = self.world.state, self.head_params
+            tilt = math.radians(hp["forward_tilt_deg"])
+            sweep = sweep_pan(self.world.t, math.radians(hp["sweep_deg"]), hp["sweep_period_s"])
+            for name, (pan, tl) in (
+                ("head", (head.pan, head.tilt)),
+                ("forward", (0.0, tilt)),
+                ("sweep", (sweep, tilt)),
+            ):
+                fp = world_footprint(self.head_model, pan, tl, s.x, s.y, s.theta)
+                self.coverage[name].look(fp, self.world.t)
+
+    def coverage_metrics(self) -> dict[str, dict[str, float]]:
+        """Per camera: the fraction of the route seen ``lead_m`` ahead (``route_seen``),
+        the mean distance at which the obstacles were first seen (``obstacles_seen_at_m``)
+        and the area seen (``area_seen_m2``)."""
+        if self.head is None:
+            return {}
+        traj = self.world.trajectory
+        lead = self.head_params["lead_m"]
+        outlines = obstacle_outlines(self.scenario)
+        out: dict[str, dict[str, float]] = {
+            "route_seen": {},
+            "obstacles_seen_at_m": {},
+            "area_seen_m2": {},
+        }
+        for name, cov in self.coverage.items():
+            out["route_seen"][name] = round(cov.route_seen(traj, lead), 4)
+            dists = cov.obstacle_first_seen(traj, outlines)
+            out["obstacles_seen_at_m"][name] = round(sum(dists) / len(dists), 3) if dists else 0.0
+            out["area_seen_m2"][name] = round(cov.area_seen(), 1)
+        return out
+
     def _publish_clock(self) -> None:
         self._clock_pub.publish(ClockTick(stamp_ns=self.sim_ns(), speedup=self.speedup))
 
@@ -211,10 +329,19 @@ class SimNode(Node):
             )
         )
 
-    def status_message(self) -> SimStatus:
+    def status_message(self, final: bool = False) -> SimStatus:
         w = self.world
         s = w.state
+        head: dict[str, object] = {}
+        if self.head is not None:
+            head = {"head_pan": self.head.pan, "head_tilt": self.head.tilt}
+            # Scoring the coverage costs a few ms: once per simulated second is enough.
+            if self._coverage_t is None or w.t - self._coverage_t >= 1.0 or final:
+                self._coverage_t = w.t
+                self._coverage = self.coverage_metrics()
+            head.update(self._coverage)
         return SimStatus(
+            **head,  # type: ignore[arg-type]
             stamp_ns=self.sim_ns(),
             scenario=self.scenario.name,
             pose=Pose2D(x=s.x, y=s.y, theta=s.theta),
@@ -231,9 +358,38 @@ class SimNode(Node):
             held_s=round(self.held_s, 3),
         )
 
-    def publish_status(self) -> None:
-        self._status_pub.publish(self.status_message())
+    def publish_status(self, final: bool = False) -> None:
+        self._status_pub.publish(self.status_message(final))
 
     async def teardown(self) -> None:
         if hasattr(self, "_status_pub"):
-            self.publish_status()
+            self.publish_status(final=True)
+
+
+def head_model(params: dict[str, float]) -> HeadModel:
+    """The camera model of a ``head = {...}`` parameter table (ValueError on an unknown key)."""
+    unknown = sorted(set(params) - set(HEAD_DEFAULTS))
+    if unknown:
+        raise ValueError(f"head: unknown parameter {unknown[0]!r} (known: {sorted(HEAD_DEFAULTS)})")
+    p = {**HEAD_DEFAULTS, **{k: float(v) for k, v in params.items()}}
+    r = math.radians
+    return HeadModel(
+        height=p["height"],
+        mount_x=p["mount_x"],
+        mount_y=p["mount_y"],
+        hfov=r(p["hfov_deg"]),
+        vfov=r(p["vfov_deg"]),
+        range_min=p["range_min"],
+        range_max=p["range_max"],
+    )
+
+
+def obstacle_outlines(scenario: object) -> list[np.ndarray]:
+    """World outlines of a scenario's obstacles (circles sampled at 16 points)."""
+    out = []
+    for c in getattr(scenario, "circles", []):
+        a = np.linspace(0, 2 * math.pi, 16, endpoint=False)
+        out.append(np.column_stack([c.x + c.radius * np.cos(a), c.y + c.radius * np.sin(a)]))
+    for p in getattr(scenario, "polygons", []):
+        out.append(np.asarray(p.points, dtype=np.float64))
+    return out

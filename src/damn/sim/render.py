@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -35,6 +35,7 @@ def render_trajectory_png(
     title: str | None = None,
     extra: Mapping[str, ArrayLike] | None = None,
     collision_points: ArrayLike | None = None,
+    footprints: Sequence[ArrayLike] = (),
     dpi: int = 110,
 ) -> None:
     """Draw ``scenario`` with a driven trajectory and write it as a PNG to ``path``.
@@ -42,7 +43,8 @@ def render_trajectory_png(
     ``trajectory_xy`` is an ``(N, 2)`` array of world positions (m); wider arrays such as
     :attr:`World.trajectory` (x, y, t) are accepted and only x, y are used. ``extra`` maps
     legend labels to further ``(N, 2)`` paths (e.g. other arbiters' runs) and
-    ``collision_points`` marks where contacts happened. The plot uses equal axes in the
+    ``collision_points`` marks where contacts happened; ``footprints`` are camera
+    fields of regard (world polygons) drawn translucent along the way. The plot uses equal axes in the
     world frame (x east, y north, m), shows the road as a band, obstacles filled, walls,
     start (with heading) and goal (with its tolerance circle). Call it after a run; it
     uses the non-interactive Agg backend and never opens a window.
@@ -116,6 +118,19 @@ def render_trajectory_png(
     )
     ax.plot([gx], [gy], "*", color="tab:red", ms=14, label="goal", zorder=5)
 
+    for i, fp in enumerate(footprints):
+        ax.add_patch(
+            Polygon(
+                _xy("footprint", fp),
+                closed=True,
+                facecolor="tab:orange",
+                edgecolor="tab:orange",
+                alpha=0.15,
+                lw=0.6,
+                label="camera footprint" if i == 0 else None,
+                zorder=3,
+            )
+        )
     if traj.shape[0]:
         ax.plot(traj[:, 0], traj[:, 1], "-", color="tab:blue", lw=1.8, label="trajectory", zorder=4)
     for i, (label, data) in enumerate((extra or {}).items()):
