@@ -39,6 +39,7 @@ LAYERS: dict[str, int] = {
     "sim": 5,
     "deploy": 6,
     "demo": 6,
+    "figure4": 6,
     "record": 6,
     "testing": 6,
     "cli": 6,

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -307,3 +311,37 @@ def test_the_map_recentres_and_keeps_far_votes_within_the_window() -> None:
     cmd = command(c, NS, Pose2D(x=50.0, y=0.0, theta=0.0))  # the vehicle came near it
     assert c.map.recentred == 2
     assert cmd.pan == pytest.approx(0.0, abs=math.radians(1.0))
+
+
+# --------------------------------------------------------------------------- Figure 4
+
+
+def test_figure4_looks_along_the_route_and_away_from_the_obstacles(tmp_path: Path) -> None:
+    from damn.figure4 import compute_figure4, render_figure4_png
+
+    r = compute_figure4()
+    c = r.contributions
+    assert max(c, key=lambda k: c[k]) == "look_along_route"
+    assert c["look_away_from_obstacles"] <= 0.0 <= c["look_goal"]
+    # The chosen image holds the route strip's middle; looking straight at the obstacle
+    # on the left, or at the goal strip beyond it, scores less.
+    h, grid = r.core.head, r.core.grid
+    assert h.in_view([9.0], [0.0], r.command.pan, r.command.tilt)[0]
+    for x, y in [(7.0, 3.25), (10.0, 4.5)]:
+        ip, it = grid.nearest_index(*h.aim(x, y))
+        assert r.fused[ip, it] < r.decision["score"] - 0.02
+    png = tmp_path / "figure4.png"
+    render_figure4_png(r, png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_figure4_cli_prints_json(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "damn", "figure4", "--json", "--out", str(tmp_path / "f.png")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    d = json.loads(out.stdout)
+    assert d["candidates"] == 69 * 13 and -10 < d["pan_deg"] < 20 and (tmp_path / "f.png").exists()
