@@ -19,7 +19,15 @@ from typing import Any
 from benchmarks import SCALES, Scale, machine
 from benchmarks.chain import MODE_TITLES
 
-SECTIONS = ("fusion_cost", "bus_hop", "arbiter_capacity", "chain", "startup", "peers")
+SECTIONS = (
+    "fusion_cost",
+    "regard_cost",
+    "bus_hop",
+    "arbiter_capacity",
+    "chain",
+    "startup",
+    "peers",
+)
 OPT_IN = ("peers",)  # run only when named with --only (``make bench-peers``)
 HOP_TARGET = 1.5  # typed round trip p50 / raw zenoh-python's
 CHAIN_TARGET = 0.5  # chain p50 / each peer's
@@ -32,6 +40,8 @@ def _met(ok: bool) -> str:
 def _section(name: str) -> tuple[Callable[[Scale, Path], dict[str, Any]], Callable[..., list[str]]]:
     if name == "fusion_cost":
         from benchmarks import fusion_cost as mod
+    elif name == "regard_cost":
+        from benchmarks import regard_cost as mod  # type: ignore[no-redef]
     elif name == "bus_hop":
         from benchmarks import bus_hop as mod  # type: ignore[no-redef]
     elif name == "chain":
@@ -52,6 +62,10 @@ def summary(results: dict[str, Any]) -> list[str]:
     if "target" in fc:
         t = fc["target"]
         rows.append((t["what"], f"{t['measured_us']:.1f} µs", "met" if t["met"] else "missed"))
+    rc = results.get("regard_cost", {})
+    if "target" in rc:
+        t = rc["target"]
+        rows.append((t["what"], f"{t['measured_ms']:.2f} ms", _met(t["met"])))
     ac = results.get("arbiter_capacity", {})
     if "target" in ac:
         t = ac["target"]

@@ -34,7 +34,8 @@ def test_suite_runs_tiny(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     results = json.loads((out / "results.json").read_text())
-    for section in ("meta", "fusion_cost", "bus_hop", "arbiter_capacity", "chain", "startup"):
+    sections = ("meta", "fusion_cost", "regard_cost", "bus_hop", "arbiter_capacity", "chain")
+    for section in (*sections, "startup"):
         assert section in results, section
         assert "error" not in results[section], results[section]
 
@@ -52,6 +53,12 @@ def test_suite_runs_tiny(tmp_path: Path) -> None:
             _positive(r[f"{stage}_us"], f"arbiter cycle {stage} {r['n']}x{r['k']}")
     _positive(fc["target"]["measured_us"], "fusion target")
     assert isinstance(fc["target"]["met"], bool)
+
+    rc = results["regard_cost"]
+    assert rc["candidates"] == 71 * 14 and rc["map_cells"] == 200 * 200
+    for case in ("arbitrate", "arbitrate_cached", "hold", "direct_sum"):
+        _positive(rc["median_ms"][case], f"regard {case}")
+    assert isinstance(rc["target"]["met"], bool)
 
     bh = results["bus_hop"]
     for pinning in ("unpinned", "pinned"):

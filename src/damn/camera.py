@@ -180,7 +180,7 @@ def fill_polygon(xs: ArrayLike, ys: ArrayLike, polygon: ArrayLike) -> NDArray[np
     if not len(xs) or not len(ys):
         return mask
     x0, y0 = p[:, 0], p[:, 1]
-    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    x1, y1 = np.concatenate([x0[1:], x0[:1]]), np.concatenate([y0[1:], y0[:1]])
     rows = np.nonzero((ys >= p[:, 1].min()) & (ys <= p[:, 1].max()))[0]
     if not len(rows):
         return mask
@@ -193,13 +193,22 @@ def fill_polygon(xs: ArrayLike, ys: ArrayLike, polygon: ArrayLike) -> NDArray[np
     xcross = x0[None, :] + (yc - y0[None, :]) * ((x1 - x0) / dy)[None, :]
     xcross = np.where(crosses, xcross, np.inf)
     xcross.sort(axis=1)
+    # Each row's crossings alternate enter, exit (even-odd). A cell is inside when its
+    # centre lies in [enter, exit]: toggle at the first centre >= enter and at the first
+    # centre > exit, then the running parity along the row is the mask.
     step = xs[1] - xs[0] if len(xs) > 1 else 1.0
-    for k, row in enumerate(rows):
-        c = xcross[k]
-        c = c[np.isfinite(c)]
-        for a, b in zip(c[0::2], c[1::2], strict=False):
-            i0 = max(0, math.ceil((a - xs[0]) / step))
-            i1 = min(len(xs) - 1, math.floor((b - xs[0]) / step))
-            if i1 >= i0:
-                mask[row, i0 : i1 + 1] = True
+    nx = len(xs)
+    k = np.arange(xcross.shape[1])[None, :]
+    finite = np.isfinite(xcross)
+    safe = np.where(finite, xcross, 0.0)
+    col = np.where(
+        k % 2 == 0,
+        np.ceil((safe - xs[0]) / step - 1e-9),
+        np.floor((safe - xs[0]) / step + 1e-9) + 1,
+    )
+    col = np.clip(col, 0, nx).astype(np.intp)
+    toggles = np.zeros((len(rows), nx + 1), dtype=np.int32)
+    r_idx = np.broadcast_to(np.arange(len(rows))[:, None], col.shape)
+    np.add.at(toggles, (r_idx[finite], col[finite]), 1)
+    mask[rows] = (np.cumsum(toggles[:, :nx], axis=1) % 2).astype(bool)
     return mask

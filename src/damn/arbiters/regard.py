@@ -100,7 +100,7 @@ class RegardConfig(CoreConfig):
     pan_step_deg: float = Field(5.0, gt=0, allow_inf_nan=False)
     tilt_step_deg: float = Field(5.0, gt=0, allow_inf_nan=False)
     az_bin_deg: float = Field(1.0, gt=0, le=10, allow_inf_nan=False)
-    el_bin_deg: float = Field(0.5, gt=0, le=10, allow_inf_nan=False)
+    el_bin_deg: float = Field(1.0, gt=0, le=10, allow_inf_nan=False)
     # The map.
     cell_m: float = Field(0.5, gt=0, allow_inf_nan=False)
     map_size_m: float = Field(100.0, gt=0, allow_inf_nan=False)
@@ -208,20 +208,49 @@ class VoteMap:
         return grid
 
     def rasterize(self, vote: RegionVotes) -> NDArray[np.float32]:
+        """The vote's regions on the window: a cell whose centre is inside a region gets
+        its value; where regions overlap, the larger magnitude (on a tie, the region
+        listed first). Regions are painted in increasing magnitude, so each is one
+        assignment; an axis-aligned rectangle is its bounding box (no scanline)."""
         grid = np.zeros((self.n, self.n), dtype=np.float32)
+        regions = vote.regions
+        if not regions:
+            self.rasterized += 1
+            return grid
+        values = np.array([r.value for r in regions], dtype=np.float64)
+        sizes = np.array([len(r.points) // 8 for r in regions])
+        flat = unpack_f32(b"".join(r.points for r in regions)).reshape(-1, 2)
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        lo = np.stack(
+            [np.minimum.reduceat(flat[:, 0], starts), np.minimum.reduceat(flat[:, 1], starts)], 1
+        )
+        hi = np.stack(
+            [np.maximum.reduceat(flat[:, 0], starts), np.maximum.reduceat(flat[:, 1], starts)], 1
+        )
+        # Axis-aligned rectangles (4 vertices, every edge horizontal or vertical).
+        box = sizes == 4
+        if box.any():
+            quads = np.stack([flat[starts[box] + k] for k in range(4)], axis=1)  # (K, 4, 2)
+            d = np.roll(quads, -1, axis=1) - quads
+            box[box] = np.all((d[:, :, 0] == 0) ^ (d[:, :, 1] == 0), axis=1)
+        x0 = (self.ix0 or 0) + 0.5  # the first centre, in cells
+        y0 = self.iy0 + 0.5
+        # Cells whose centre is in [lo, hi]: first centre >= lo, last centre <= hi.
+        c0 = np.clip(np.ceil(lo[:, 0] / self.cell - x0), 0, self.n).astype(np.intp)
+        c1 = np.clip(np.floor(hi[:, 0] / self.cell - x0) + 1, 0, self.n).astype(np.intp)
+        r0 = np.clip(np.ceil(lo[:, 1] / self.cell - y0), 0, self.n).astype(np.intp)
+        r1 = np.clip(np.floor(hi[:, 1] / self.cell - y0) + 1, 0, self.n).astype(np.intp)
+        order = np.lexsort((-np.arange(len(regions)), np.abs(values)))
         xs, ys = self.xs, self.ys
-        for region in vote.regions:
-            pts = unpack_f32(region.points).reshape(-1, 2)
-            c0 = max(0, int(np.searchsorted(xs, pts[:, 0].min())))
-            c1 = min(self.n, int(np.searchsorted(xs, pts[:, 0].max(), side="right")))
-            r0 = max(0, int(np.searchsorted(ys, pts[:, 1].min())))
-            r1 = min(self.n, int(np.searchsorted(ys, pts[:, 1].max(), side="right")))
-            if c1 <= c0 or r1 <= r0:
+        for i in order:
+            if c1[i] <= c0[i] or r1[i] <= r0[i]:
                 continue
-            inside = fill_polygon(xs[c0:c1], ys[r0:r1], pts)
-            sub = grid[r0:r1, c0:c1]
-            value = np.float32(region.value)
-            sub[inside & (np.abs(sub) < abs(value))] = value
+            sub = grid[r0[i] : r1[i], c0[i] : c1[i]]
+            if box[i]:
+                sub[...] = values[i]
+            else:
+                poly = flat[starts[i] : starts[i] + sizes[i]]
+                sub[fill_polygon(xs[c0[i] : c1[i]], ys[r0[i] : r1[i]], poly)] = values[i]
         self.rasterized += 1
         return grid
 
@@ -256,7 +285,8 @@ class RegardScorer:
             qv = np.clip(1.0 - (v / (head.vfov / 2)) ** 2, 0.0, None)
             kernels[i] = np.where(front, qu * qv, 0.0)
         self.kernels = kernels
-        self.fk = np.conj(np.fft.rfft(kernels, axis=1))  # (tilts, freq, dep)
+        fk = np.conj(np.fft.rfft(kernels, axis=1))  # (tilts, freq, dep)
+        self.fk_t = np.ascontiguousarray(fk.transpose(1, 2, 0))  # (freq, dep, tilts)
         # Linear interpolation of the circular pan axis at the candidate pans.
         f = np.mod(grid.x.values / self.az_bin, self.naz)
         self.pan_i0 = np.floor(f).astype(np.intp) % self.naz
@@ -309,8 +339,8 @@ class RegardScorer:
     def scores(self, hist: NDArray[np.float64]) -> NDArray[np.float64]:
         """(layers, pan, tilt) scores of histograms (layers, bearing, depression)."""
         fh = np.fft.rfft(hist, axis=1)  # (layers, freq, dep)
-        g = np.einsum("bfd,tfd->btf", fh, self.fk, optimize=True)
-        s = np.fft.irfft(g, n=self.naz, axis=2)  # (layers, tilts, bearing)
+        g = np.matmul(fh.transpose(1, 0, 2), self.fk_t)  # (freq, layers, tilts), batched
+        s = np.fft.irfft(g, n=self.naz, axis=0).transpose(1, 2, 0)  # (layers, tilts, bearing)
         at = s[:, :, self.pan_i0] * (1 - self.pan_w) + s[:, :, self.pan_i1] * self.pan_w
         return np.transpose(at, (0, 2, 1)) / self.norm
 
