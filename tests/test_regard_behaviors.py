@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from behaviors.regard import (
     AvoidKnownObstacles,
     LookAlongRoute,
@@ -15,6 +14,7 @@ from behaviors.regard import (
     square,
     strip,
 )
+
 from damn import Inputs
 from damn.behavior import RegionBehavior
 from damn.camera import HeadModel, fill_polygon
