@@ -241,16 +241,26 @@ class VoteMap:
         r0 = np.clip(np.ceil(lo[:, 1] / self.cell - y0), 0, self.n).astype(np.intp)
         r1 = np.clip(np.floor(hi[:, 1] / self.cell - y0) + 1, 0, self.n).astype(np.intp)
         order = np.lexsort((-np.arange(len(regions)), np.abs(values)))
+        keep = order[((c1 > c0) & (r1 > r0))[order]]  # regions that reach the window
         xs, ys = self.xs, self.ys
-        for i in order:
-            if c1[i] <= c0[i] or r1[i] <= r0[i]:
-                continue
-            sub = grid[r0[i] : r1[i], c0[i] : c1[i]]
-            if box[i]:
-                sub[...] = values[i]
+        # Plain Python numbers in the loop: indexing numpy scalars costs more than painting.
+        rows = zip(
+            keep.tolist(),
+            c0[keep].tolist(),
+            c1[keep].tolist(),
+            r0[keep].tolist(),
+            r1[keep].tolist(),
+            values[keep].tolist(),
+            box[keep].tolist(),
+            strict=True,
+        )
+        for i, a, b, lo_r, hi_r, value, is_box in rows:
+            sub = grid[lo_r:hi_r, a:b]
+            if is_box:
+                sub[...] = value
             else:
                 poly = flat[starts[i] : starts[i] + sizes[i]]
-                sub[fill_polygon(xs[c0[i] : c1[i]], ys[r0[i] : r1[i]], poly)] = values[i]
+                sub[fill_polygon(xs[a:b], ys[lo_r:hi_r], poly)] = value
         self.rasterized += 1
         return grid
 
@@ -274,6 +284,10 @@ class RegardScorer:
         self.d0 = math.floor(dep_lo / el_bin)
         self.nd = max(1, math.ceil(dep_hi / el_bin) - self.d0)
         dep = (self.d0 + np.arange(self.nd) + 0.5) * el_bin
+        lower = (self.d0 + np.arange(self.nd + 1)) * el_bin  # each bin's lower depression
+        with np.errstate(divide="ignore"):
+            edges = head.height / np.tan(lower)  # r where a bin starts (inf for 0)
+        self.r_edges = np.ascontiguousarray(edges[::-1], dtype=np.float32)  # ascending
         rel = np.arange(self.naz) * self.az_bin  # relative bearing of bin m: m * az_bin
         r = head.height / np.tan(dep)
         dx = np.cos(rel)[:, None] * r[None, :]
@@ -310,12 +324,14 @@ class RegardScorer:
     ) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
         """Flat (bearing, depression) bin of ground points relative to the mount
         (vehicle frame), and which are within range."""
-        r = np.hypot(dx, dy)
+        # float32 is plenty for 1-degree bins, and several times faster here.
+        x = np.asarray(dx, dtype=np.float32)
+        y = np.asarray(dy, dtype=np.float32)
+        r = np.hypot(x, y)
         ok = (r >= self.head.range_min) & (r <= self.head.range_max) & (r > 1e-6)
-        az = np.arctan2(dy, dx)
-        ia = np.rint(az / self.az_bin).astype(np.intp) % self.naz
-        dep = np.arctan2(self.head.height, np.where(ok, r, 1.0))
-        idp = np.floor(dep / self.el_bin).astype(np.intp) - self.d0
+        ia = np.rint(np.arctan2(y, x) * np.float32(1 / self.az_bin)).astype(np.intp) % self.naz
+        # Depression bin j holds ranges (r_edge[j + 1], r_edge[j]]: a search, no arctan.
+        idp = self.nd - np.searchsorted(self.r_edges, r, side="left")
         ok &= (idp >= 0) & (idp < self.nd)
         return ia * self.nd + np.clip(idp, 0, self.nd - 1), ok
 

@@ -161,6 +161,13 @@ def demo(
         "sign_flips",
     ):
         typer.echo(f"  {k:<18} {summary[k]}")
+    if "route_seen" in summary:  # the camera head: the arbiter's, a fixed forward one, a sweep
+        seen, at, area = (summary[k] for k in ("route_seen", "obstacles_seen_at_m", "area_seen_m2"))
+        typer.echo("  camera             route seen ahead / obstacles first seen at / area")
+        for cam in seen:
+            typer.echo(
+                f"    {cam:<16} {100 * seen[cam]:5.1f} % / {at[cam]:5.1f} m / {area[cam]:6.0f} m²"
+            )
     typer.echo(f"  trajectory         {summary['trajectory_png']}")
     if "votes_png" in summary:
         typer.echo(f"  votes              {summary['votes_png']}")
