@@ -32,6 +32,11 @@ steps). A drive command therefore reaches the simulator at the bridge's next cyc
 to 1 / bridge rate later), never sooner and never later. Results are deterministic for
 a given scenario and seed. Mode managers and other process kinds are not supported.
 
+CAMERA: the camera head's chain (the field-of-regard arbiter, the behaviors voting
+for it, the pan-tilt bridge, the simulator's head) does not steer the vehicle, so it is
+left out: the benchmark runs the drive arbiter, its behaviors and the vehicle bridge,
+and its results are those of the same mission without a camera.
+
 :func:`run_suite` runs a list of scenarios under several arbitration strategies and
 writes ``results.json``, a Markdown table and PNG plots; :func:`bench_nav` is what
 ``damn bench nav`` (and ``python -m benchmarks.navbench``) calls.
@@ -59,6 +64,7 @@ from damn.demo import MissionMonitor, build_demo_deployment, summarize
 from damn.deploy import Deployment, ProcessSpec, add_project_paths
 from damn.messages import ArbiterReport, SimStatus
 from damn.node import Node, make_node
+from damn.pantilt import PanTiltBridge
 from damn.sim.node import SimNode
 from damn.sim.world import SCENARIO_KINDS, Scenario, load_scenario
 from damn.testing import Lockstep
@@ -116,6 +122,10 @@ def _nodes(
             sim = _only(sim, node, "simulator")
         elif isinstance(node, VehicleBridge):
             bridge = _only(bridge, node, "vehicle bridge")
+        elif isinstance(node, PanTiltBridge) or (
+            isinstance(node, ArbiterNode) and not _drives(node)
+        ):
+            continue  # the camera head's chain does not steer (see CAMERA below)
         elif isinstance(node, ArbiterNode):
             arbiter = _only(arbiter, node, "arbiter")
         elif isinstance(node, Behavior):
@@ -127,11 +137,17 @@ def _nodes(
             )
     if sim is None or bridge is None or arbiter is None:
         raise ValueError(f"{dep.name}: needs a simulator, a vehicle bridge and an arbiter")
+    mine = {s.arbiter for s in arbiter.stores}
+    behaviors = [b for b in behaviors if b.arbiter in mine]  # the others vote elsewhere
     if not any(p.key == arbiter.topics.cmd("drive") for p in arbiter.wiring().publishes):
         raise ValueError(f"arbiter {arbiter.name!r} must publish cmd/drive (it feeds the bridge)")
     if arbiter.on_arrival:
         raise ValueError(f"arbiter {arbiter.name!r}: on_arrival cycling is not modelled")
     return sim, bridge, arbiter, behaviors
+
+
+def _drives(node: ArbiterNode) -> bool:
+    return any(p.key == node.topics.cmd("drive") for p in node.wiring().publishes)
 
 
 def _only(prev: Any, node: Node, what: str) -> Any:
@@ -151,6 +167,7 @@ def _make(
     cls = _entry_class(spec.entry)
     if issubclass(cls, SimNode):
         params["dt"] = dt
+        params["head"] = None  # CAMERA: the head and its coverage are not modelled here
     elif issubclass(cls, ArbiterNode) and interpolate is not None:
         params = _with_interpolate(params, interpolate)
     return make_node(spec.entry, spec.name, params)

@@ -55,6 +55,12 @@ def test_default_demo_reaches_the_goal_without_collision(tmp_path: Path) -> None
         png = Path(str(s[key]))
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp_path / "summary.json").read_text())["reached_goal"] is True
+    # The camera head ran: coverage of the arbiter's head against the fixed cameras.
+    seen, area = s["route_seen"], s["area_seen_m2"]
+    assert isinstance(seen, dict) and isinstance(area, dict), why
+    assert set(seen) == set(area) == {"head", "forward", "sweep"}, why
+    assert all(0.0 <= v <= 1.0 for v in seen.values()), why
+    assert seen["head"] > 0.5 and area["head"] > area["forward"] > 0, why
 
 
 def test_averaging_collides_where_fusion_does_not(tmp_path: Path) -> None:
