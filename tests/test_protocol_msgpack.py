@@ -297,6 +297,7 @@ BUILT: dict[str, dict[str, Any]] = {
         utility=f32(1, 0, -0.5),
         sigma=f32(0, 0.5, 2),
         radius=1.25,
+        kind="path",
     ),
     "TurnCommand": _m(
         "TurnCommand", source="turn", seq=3, stamp_ns=11, curvature=-0.0625, instance="r:1"

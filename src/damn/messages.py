@@ -291,13 +291,22 @@ class RegionVotes(Message, frozen=True, kw_only=True):
                 raise WireError("range", f"regions[{i}].value {r.value} outside [-1, +1]")
 
 
+MAX_UTILITY_ELEMENTS = 20_000
+"""Most elements in one UtilityVotes (more: refused, ``length``)."""
+
+
 class UtilityVotes(Message, frozen=True, kw_only=True):
     """Path-arbiter votes: utility of world locations, with position uncertainty.
 
-    Element ``i`` is a disc at (``x[i]``, ``y[i]``) (world frame, m) of radius
-    ``radius``, utility ``utility[i]`` in [-1, +1], and a Gaussian position
-    uncertainty of standard deviation ``sigma[i]`` (m). All four arrays are
-    float32 bytes of equal length.
+    Element ``i`` is at (``x[i]``, ``y[i]``) (world frame, m), of extent
+    ``radius`` (m), utility ``utility[i]`` in [-1, +1], and a Gaussian position
+    uncertainty of standard deviation ``sigma[i]`` (m): its utility field is a
+    Gaussian of variance ``radius**2 + sigma[i]**2``. All four arrays are
+    float32 bytes of equal length, at most :data:`MAX_UTILITY_ELEMENTS`.
+    ``kind`` says how an element counts along a trajectory: ``"event"`` once,
+    at the trajectory's closest approach (an obstacle hit, the goal reached),
+    ``"path"`` per metre driven near it (a road). A new vote replaces all of
+    the behavior's previous elements.
     """
 
     header: VoteHeader
@@ -306,10 +315,13 @@ class UtilityVotes(Message, frozen=True, kw_only=True):
     utility: bytes
     sigma: bytes
     radius: float = 0.5
+    kind: Literal["event", "path"] = "event"
 
     def check(self) -> None:
         self.header.check()
         n = len(self.x) // 4
+        if n > MAX_UTILITY_ELEMENTS:
+            raise WireError("length", f"{n} elements, at most {MAX_UTILITY_ELEMENTS}")
         _array("x", self.x, n)
         _array("y", self.y, n)
         _in_unit_range("utility", _array("utility", self.utility, n))
