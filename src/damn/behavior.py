@@ -14,7 +14,7 @@ vote was computed for, time-to-live) and publishes it on
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,6 +23,7 @@ from damn.bus import Publisher, Subscription
 from damn.messages import (
     MAX_REGION_POINTS,
     MAX_REGIONS,
+    MAX_UTILITY_ELEMENTS,
     GridVotes,
     Message,
     Pose2D,
@@ -30,6 +31,7 @@ from damn.messages import (
     RegionVotes,
     SpeedVotes,
     TurnVotes,
+    UtilityVotes,
     VehicleState,
     VoteHeader,
     pack_f32,
@@ -412,3 +414,62 @@ class RegionBehavior(Behavior[list[tuple[Polygon, float]]]):
             points += len(p)
             regions.append(Region(points=pack_f32(p.ravel()), value=v))
         return RegionVotes(header=header, regions=regions)
+
+
+Elements = tuple[Any, Any, Any, Any]
+"""Utility elements: arrays ``(x, y, utility, sigma)`` (world frame, m; [-1, +1]; m)."""
+
+
+class UtilityBehavior(Behavior[Elements]):
+    """A behavior that votes the utility of world locations, for the path arbiter.
+
+    ``vote`` returns ``(x, y, utility, sigma)``: equal-length arrays of element
+    positions (world frame, m), utilities in [-1, +1] and position uncertainties
+    (m, >= 0), or None. ``radius`` is the elements' extent (m) and ``kind`` how
+    they count along a trajectory: ``"event"`` once (an obstacle, the goal) or
+    ``"path"`` per metre (a road, a route); see :mod:`damn.arbiters.path`. Each
+    vote replaces all of this behavior's previous elements at the arbiter
+    (default name ``path``). Non-finite elements are dropped and counted
+    (``elements_dropped``), utilities clipped (``votes_clipped``), and beyond
+    :data:`~damn.messages.MAX_UTILITY_ELEMENTS` the rest is dropped.
+    """
+
+    default_arbiter = "path"
+    vote_type = UtilityVotes
+    space = None
+    kind: ClassVar[Literal["event", "path"]] = "event"
+
+    def __init__(self, name: str, *, radius: float = 0.5, **kwargs: Any) -> None:
+        super().__init__(name, **kwargs)
+        if not (np.isfinite(radius) and radius > 0):
+            raise ValueError(f"radius must be > 0 m, got {radius!r}")
+        self.radius = float(radius)
+        self.elements_dropped = 0
+
+    def build(self, header: VoteHeader, result: Elements) -> Message:
+        x, y, u, s = (np.atleast_1d(np.asarray(a, dtype=np.float64)) for a in result)
+        if not x.shape == y.shape == u.shape == s.shape or x.ndim != 1:
+            raise ValueError(
+                f"{self.name}.vote() returned arrays of shapes "
+                f"{x.shape}, {y.shape}, {u.shape}, {s.shape}"
+            )
+        ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(u) & np.isfinite(s) & (s >= 0)
+        if len(ok) - int(ok.sum()):
+            self.elements_dropped += len(ok) - int(ok.sum())
+        x, y, u, s = x[ok], y[ok], u[ok], s[ok]
+        if len(x) > MAX_UTILITY_ELEMENTS:
+            self.elements_dropped += len(x) - MAX_UTILITY_ELEMENTS
+            x, y, u, s = (a[:MAX_UTILITY_ELEMENTS] for a in (x, y, u, s))
+        out = (u < -1.0) | (u > 1.0)
+        if out.any():
+            self.votes_clipped += int(out.sum())
+            u = np.clip(u, -1.0, 1.0)
+        return UtilityVotes(
+            header=header,
+            x=pack_f32(x),
+            y=pack_f32(y),
+            utility=pack_f32(u),
+            sigma=pack_f32(s),
+            radius=self.radius,
+            kind=self.kind,
+        )

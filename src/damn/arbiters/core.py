@@ -32,7 +32,7 @@ from typing import Annotated, Any, ClassVar
 from pydantic import BaseModel, ConfigDict, Field
 
 from damn.clock import NS
-from damn.messages import ArbiterReport, BehaviorEntry, Message, Pose2D
+from damn.messages import ArbiterReport, BehaviorEntry, Message, Pose2D, VehicleState
 from damn.topics import check_name
 
 from .store import Kept, Rules, Status, VoteStore
@@ -136,6 +136,11 @@ class ArbiterCore(ABC):
         """Why a behavior voting over ``space`` (a behavior's declared space) cannot
         count here, or None; used by ``damn check``."""
         return None
+
+    def observe(self, state: VehicleState) -> None:
+        """The newest vehicle state (speed, curvature), before a cycle; default: ignored
+        (the node passes the pose to :meth:`decide`)."""
+        del state  # a core that needs more than the pose overrides this
 
     # -- deciding -------------------------------------------------------------
 

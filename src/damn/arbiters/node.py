@@ -232,6 +232,8 @@ class ArbiterNode(Node):
         state = self._state.drain()
         if state:
             self.pose = state[-1][1].pose
+            for core in self.cores:
+                core.observe(state[-1][1])
         for store, wsub, vsub in zip(self.stores, self._weights, self._votes, strict=True):
             for _, table in wsub.drain():
                 if store.apply_table(table):

@@ -1,0 +1,358 @@
+"""The path arbiter (the paper's third scheme): map-based utility fusion, maximum expected utility.
+
+Behaviors do not vote for commands: they vote the utility of world locations,
+with the uncertainty of their perception (:class:`~damn.messages.UtilityVotes`:
+elements at (x, y) in the world frame, utility in [-1, +1], extent ``radius``,
+position uncertainty ``sigma``). The core keeps each behavior's newest vote (its
+utility map: world frame, so old votes stay true as the vehicle moves; a vote
+counts until its ``ttl_s``), and each cycle evaluates, from the vehicle's
+current state, the trajectories it can follow, and picks the one of greatest
+expected utility. Behaviors need no knowledge of the vehicle's dynamics.
+
+**Vehicle model** (:class:`PathConfig`): speed ``speed_mps`` (the planning and
+commanded speed), command latency ``latency_s`` (the commands this core sent in
+the last ``latency_s`` are still in flight: they govern the first ``latency_s``
+of every rollout), curvature rate limit ``curvature_rate_max``, and a position
+uncertainty that grows along the trajectory, ``sigma_v(s) = sigma0_m +
+sigma_per_m * s`` (s: distance travelled).
+
+**Candidates**: constant-curvature arcs over ``curvature_bins`` from
+``-max_curvature`` to ``+max_curvature``, and two-segment *swerve and return*
+candidates (``swerve_s`` at a curvature, then ``swerve_s`` at its opposite,
+then straight), so a road can be regained after a detour. Each is rolled out
+for ``horizon_s`` at ``dt_s`` (a unicycle; the curvature follows the command
+within the rate limit).
+
+**Expected utility.** Element i's utility field is ``U_i exp(-|p - mu_i|^2 /
+2 s_i^2)`` with ``s_i^2 = radius^2 + sigma_i^2``. At rollout sample j the
+vehicle's position is Gaussian, mean ``x_j``, standard deviation ``sigma_v,j``;
+the expectation of the field over it is exact (a Gaussian convolution)::
+
+    E[u_i(p_j)] = U_i p_ij,  p_ij = s_i^2 / (s_i^2 + sigma_v,j^2)
+                                    * exp(-|x_j - mu_i|^2 / 2 (s_i^2 + sigma_v,j^2))
+
+An ``event`` element counts once, at the trajectory's best sample
+(``U_i max_j p_ij``: an obstacle hit, the goal reached); a ``path`` element per
+metre driven (``U_i sum_j p_ij ds_j / S``: a road). A behavior's expected
+utility is the sum over its elements; the candidate's is the weighted mean over
+the valid behaviors (weights renormalized, as at every arbiter).
+
+**Choice**: the candidate of maximum expected utility. When an arc wins, the
+curvature between its neighbours is refined (``refine`` more rollouts) and a
+parabola through the best three gives the command; ties go to the candidate
+nearest the current curvature. A winning swerve commands its first segment's
+curvature. The command is a :class:`~damn.messages.DriveCommand` on
+``cmd/<name>`` (``speed_mps``); the report carries the arcs' expected utility
+(``weighted``), each behavior's own (``votes``) and its weighted
+``contribution``, and ``decision`` (``curvature``, ``speed``, ``eu``,
+``swerve``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, ClassVar
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from damn.clock import NS
+from damn.messages import (
+    BehaviorEntry,
+    DriveCommand,
+    Message,
+    Pose2D,
+    UtilityVotes,
+    VehicleState,
+    pack_f32,
+    space_spec,
+    unpack_f32,
+)
+from damn.spaces import curvature_space
+
+from .core import ArbiterCore, CoreConfig, Decision
+
+_CHUNK = 2_000_000  # samples x elements evaluated at once (bounds memory to ~50 MB)
+
+
+class PathConfig(CoreConfig):
+    """The vehicle model, the candidates and the choice (``config`` of the arbiter process)."""
+
+    curvature_bins: int = Field(51, ge=3, le=1001)
+    max_curvature: float = Field(0.125, gt=0, allow_inf_nan=False, description="1/m")
+    speed_mps: float = Field(1.0, gt=0, allow_inf_nan=False, description="planned and commanded")
+    latency_s: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description="command latency")
+    curvature_rate_max: float | None = Field(
+        None, gt=0, allow_inf_nan=False, description="1/m/s; None: no limit"
+    )
+    sigma0_m: float = Field(0.0, ge=0, allow_inf_nan=False)
+    sigma_per_m: float = Field(0.0, ge=0, allow_inf_nan=False)
+    horizon_s: float = Field(4.0, gt=0, le=60, allow_inf_nan=False)
+    dt_s: float = Field(0.05, gt=0, le=1, allow_inf_nan=False)
+    swerve: bool = True
+    swerve_s: float = Field(1.0, gt=0, allow_inf_nan=False)
+    swerve_every: int = Field(5, ge=1, description="a swerve candidate every k-th arc bin")
+    refine: int = Field(
+        8, ge=0, le=100, description="extra rollouts between the winner's neighbours"
+    )
+    reach_sigmas: float = Field(4.0, gt=0, allow_inf_nan=False, description="element culling")
+    output: str | None = Field(
+        None, description="command topic: cmd/<output> (default: the arbiter's name)"
+    )
+
+
+class PathCore(ArbiterCore):
+    """Fuses UtilityVotes by maximum expected utility into a DriveCommand (see the module)."""
+
+    vote_type = UtilityVotes
+    command_type = DriveCommand
+    config_type = PathConfig
+    pose_sensitive: ClassVar[bool] = False  # world-frame votes stay true as the vehicle moves
+    config: PathConfig
+
+    def __init__(self, name: str, config: PathConfig | dict[str, Any] | None = None) -> None:
+        super().__init__(name, config)
+        c = self.config
+        self.space = curvature_space(c.curvature_bins, c.max_curvature)
+        self.spec = space_spec(self.space)
+        self.arcs = self.space.values
+        self.swerves = self.arcs[:: c.swerve_every] if c.swerve else np.zeros(0)
+        self.swerves = self.swerves[self.swerves != 0.0]
+        self.n_steps = max(1, round(c.horizon_s / c.dt_s))
+        self.history: deque[tuple[int, float]] = deque()  # (stamp, curvature) sent
+        self.state: VehicleState | None = None
+        self.last_eu: NDArray[np.float64] | None = None
+
+    def observe(self, state: VehicleState) -> None:
+        self.state = state
+
+    def outputs(self) -> dict[str, type[Message]]:
+        return {self.config.output or self.name: DriveCommand}
+
+    # -- rollouts ----------------------------------------------------------------
+
+    def _schedule(self, now_ns: int, kappa0: float) -> NDArray[np.float64]:
+        """The commanded curvature in flight at each step of the first ``latency_s``."""
+        c = self.config
+        n_late = min(self.n_steps, round(c.latency_s / c.dt_s))
+        out = np.full(n_late, kappa0)
+        if not n_late or not self.history:
+            return out
+        stamps = np.array([t for t, _ in self.history])
+        values = np.array([k for _, k in self.history])
+        at = now_ns + np.arange(n_late) * c.dt_s * NS - c.latency_s * NS
+        idx = np.searchsorted(stamps, at, side="right") - 1
+        return np.where(idx >= 0, values[np.clip(idx, 0, None)], kappa0)
+
+    def rollouts(
+        self, pose: Pose2D, kappa0: float, inflight: NDArray[np.float64], plans: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Sample positions (candidates, steps, 2) of the commanded curvature ``plans``
+        (candidates, steps after the latency), from ``pose`` with curvature ``kappa0``."""
+        c = self.config
+        n_c = plans.shape[0]
+        cmd = np.concatenate([np.broadcast_to(inflight, (n_c, len(inflight))), plans], axis=1)
+        cmd = cmd[:, : self.n_steps]
+        if c.curvature_rate_max is None:
+            kappa = cmd
+        else:
+            step = c.curvature_rate_max * c.dt_s
+            kappa = np.empty_like(cmd)
+            k = np.full(n_c, kappa0)
+            for j in range(cmd.shape[1]):
+                k = k + np.clip(cmd[:, j] - k, -step, step)
+                kappa[:, j] = k
+        ds = c.speed_mps * c.dt_s
+        # Midpoint heading per step (exact for a constant curvature over the step).
+        dtheta = kappa * ds
+        theta_end = pose.theta + np.cumsum(dtheta, axis=1)
+        theta_mid = theta_end - dtheta / 2
+        x = pose.x + np.cumsum(ds * np.cos(theta_mid) * _chord(dtheta), axis=1)
+        y = pose.y + np.cumsum(ds * np.sin(theta_mid) * _chord(dtheta), axis=1)
+        s = ds * np.arange(1, cmd.shape[1] + 1)
+        return np.stack([x, y], axis=-1), s
+
+    def plans(
+        self, kappas: NDArray[np.float64], swerves: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """Commanded curvature per step after the latency: arcs, then swerve-and-return."""
+        c = self.config
+        n = self.n_steps - min(self.n_steps, round(c.latency_s / c.dt_s))
+        arcs = np.repeat(kappas[:, None], n, axis=1)
+        if not len(swerves):
+            return arcs
+        k1 = max(1, round(c.swerve_s / c.dt_s))
+        sw = np.zeros((len(swerves), n))
+        sw[:, :k1] = swerves[:, None]
+        sw[:, k1 : 2 * k1] = -swerves[:, None]
+        return np.vstack([arcs, sw])
+
+    # -- expected utility ----------------------------------------------------------
+
+    def expected(
+        self,
+        xy: NDArray[np.float64],
+        s: NDArray[np.float64],
+        votes: list[UtilityVotes],
+    ) -> NDArray[np.float64]:
+        """(behaviors, candidates) expected utility of rollouts ``xy`` (candidates, steps, 2)."""
+        c = self.config
+        sig_v2 = (c.sigma0_m + c.sigma_per_m * s) ** 2  # (steps,)
+        ds = np.diff(np.concatenate([[0.0], s]))
+        total = float(s[-1]) if len(s) else 1.0
+        lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
+        out = np.zeros((len(votes), xy.shape[0]))
+        for b, v in enumerate(votes):
+            mx, my = unpack_f32(v.x), unpack_f32(v.y)
+            if not mx.size:
+                continue
+            u = unpack_f32(v.utility)
+            s2 = v.radius**2 + unpack_f32(v.sigma) ** 2
+            reach = c.reach_sigmas * np.sqrt(s2 + float(sig_v2.max()))
+            near = (
+                (mx >= lo[0] - reach)
+                & (mx <= hi[0] + reach)
+                & (my >= lo[1] - reach)
+                & (my <= hi[1] + reach)
+                & (u != 0)
+            )
+            if not near.any():
+                continue
+            mx, my, u, s2 = mx[near], my[near], u[near], s2[near]
+            per = max(1, _CHUNK // max(1, xy.shape[0] * xy.shape[1]))
+            for i0 in range(0, mx.size, per):
+                sl = slice(i0, i0 + per)
+                dx = xy[:, :, 0, None] - mx[None, None, sl]
+                dy = xy[:, :, 1, None] - my[None, None, sl]
+                var = s2[None, None, sl] + sig_v2[None, :, None]
+                p = s2[None, None, sl] / var * np.exp(-(dx * dx + dy * dy) / (2 * var))
+                if v.kind == "event":
+                    agg = p.max(axis=1)  # (candidates, elements)
+                else:
+                    agg = np.einsum("j,cji->ci", ds / total, p)  # per metre along the path
+                out[b] += agg @ u[sl]
+        return out
+
+    # -- deciding ----------------------------------------------------------------
+
+    def decide(self, now_ns: int, pose: Pose2D | None) -> Decision:
+        self.seq += 1
+        entries, valid = self.entries(now_ns, pose, with_votes=False)
+        if pose is None or not valid:
+            status = "no_pose" if pose is None and valid else "no_valid_votes"
+            rep = self.report(now_ns, status, behaviors=entries, space=self.spec)
+            return Decision.single(self.name, None, rep, [])
+        c = self.config
+        names = [n for n, _, _ in valid]
+        share = np.array([w for _, _, w in valid])
+        share = share / share.sum()
+        votes = [k.msg for _, k, _ in valid]
+        kappa0 = self._current_curvature()
+        inflight = self._schedule(now_ns, kappa0)
+        plans = self.plans(self.arcs, self.swerves)
+        xy, s = self.rollouts(pose, kappa0, inflight, plans)
+        per = self.expected(xy, s, votes)  # (behaviors, candidates)
+        eu = share @ per
+        n_arcs = len(self.arcs)
+        best = float(eu.max())
+        ties = np.nonzero(eu >= best - 1e-12 * max(1.0, abs(best)))[0]
+        kappas_all = np.concatenate([self.arcs, self.swerves])
+        win = int(ties[np.argmin(np.abs(kappas_all[ties] - kappa0))])
+        swerve = win >= n_arcs
+        kappa = float(kappas_all[win])
+        if not swerve and c.refine and 0 < win < n_arcs - 1 and best > eu[:n_arcs].min():
+            kappa = self._refine(pose, kappa0, inflight, votes, share, win)
+        kappa = min(max(kappa, -c.max_curvature), c.max_curvature)
+        self.last_eu = eu
+        cmd = DriveCommand(
+            source=self.name, seq=self.seq, stamp_ns=now_ns, curvature=kappa, speed=c.speed_mps
+        )
+        self._remember(now_ns, kappa)
+        lines = self._lines(entries, names, per, share, win)
+        chosen = self.space.nearest_index(kappa)
+        rep = self.report(
+            now_ns,
+            "ok",
+            behaviors=lines,
+            space=self.spec,
+            weighted=pack_f32(eu[:n_arcs]),
+            smoothed=pack_f32(eu[:n_arcs]),
+            chosen_bin=chosen,
+            command=kappa,
+            chosen_index=[chosen],
+            decision={
+                "curvature": kappa,
+                "speed": c.speed_mps,
+                "eu": best,
+                "swerve": 1.0 if swerve else 0.0,
+            },
+            latency_s=self.latency(now_ns, names),
+        )
+        return Decision({self.config.output or self.name: cmd}, [rep], names)
+
+    def _current_curvature(self) -> float:
+        if self.state is not None:
+            return float(self.state.curvature)
+        return self.history[-1][1] if self.history else 0.0
+
+    def _remember(self, now_ns: int, kappa: float) -> None:
+        self.history.append((now_ns, kappa))
+        keep = now_ns - round((self.config.latency_s + 1.0) * NS)
+        while self.history and self.history[0][0] < keep:
+            self.history.popleft()
+
+    def _refine(
+        self,
+        pose: Pose2D,
+        kappa0: float,
+        inflight: NDArray[np.float64],
+        votes: list[UtilityVotes],
+        share: NDArray[np.float64],
+        win: int,
+    ) -> float:
+        """The best curvature between the winner's neighbours: ``refine`` more rollouts,
+        then a parabola through the best three."""
+        a, b = self.arcs[win - 1], self.arcs[win + 1]
+        ks = np.linspace(a, b, 2 * (self.config.refine // 2) + 3)
+        xy, s = self.rollouts(pose, kappa0, inflight, self.plans(ks, np.zeros(0)))
+        eu = share @ self.expected(xy, s, votes)
+        i = int(np.argmax(eu))
+        if i == 0 or i == len(ks) - 1:
+            return float(ks[i])
+        y0, y1, y2 = eu[i - 1], eu[i], eu[i + 1]
+        denom = y0 - 2 * y1 + y2
+        off = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
+        return float(ks[i] + max(-0.5, min(0.5, off)) * (ks[1] - ks[0]))
+
+    def _lines(
+        self,
+        entries: list[BehaviorEntry],
+        names: list[str],
+        per: NDArray[np.float64],
+        share: NDArray[np.float64],
+        win: int,
+    ) -> list[BehaviorEntry]:
+        at = {n: k for k, n in enumerate(names)}
+        out = []
+        for e in entries:
+            k = at.get(e.name)
+            if k is None:
+                out.append(e)
+                continue
+            out.append(
+                msgspec.structs.replace(
+                    e,
+                    votes=pack_f32(per[k, : len(self.arcs)]),
+                    contribution=float(share[k] * per[k, win]),
+                )
+            )
+        return out
+
+
+def _chord(dtheta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Chord length over arc length for a turn of ``dtheta`` (sinc; 1 when straight)."""
+    half = dtheta / 2
+    safe = np.where(np.abs(half) < 1e-9, 1.0, half)
+    return np.where(np.abs(half) < 1e-9, 1.0, np.sin(safe) / safe)
