@@ -136,9 +136,9 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Up, tmp_path: Path)
     assert r["params"]["rate_hz"] == 20 and r["params"]["kind"] == "drive"
     sent = hw.messages[mark:]
     assert len(sent) > 10 and all(c.speed > 0 for c in sent), [c.speed for c in sent]
-    bridge = [st for st in await demo.bus.query("damn/demo/node/bridge/*", NodeStatus)]
-    assert len(bridge) == 1
-    assert bridge[0].info["following_instance"].endswith(f":{r['pid']}")
+    bridges = {st.name: st for st in await demo.bus.query("damn/demo/node/bridge/*", NodeStatus)}
+    assert set(bridges) == {"bridge", "head_bridge"}  # the vehicle's and the camera head's
+    assert bridges["bridge"].info["following_instance"].endswith(f":{r['pid']}")
     hw.close()
     await down_leaves_nothing(demo, tmp_path)
 
