@@ -190,3 +190,16 @@ def test_config_is_checked() -> None:
         PathConfig(speed_mps=0)
     with pytest.raises(ValueError):
         PathConfig(latency_s=math.nan)
+
+
+def test_under_latency_the_path_arbiter_stays_on_the_road_where_pursuit_oscillates() -> None:
+    """The paper's claim, as benchmarks/latency.py measures it (docs/navigation.md):
+    5 m/s, 2 m off the road, 1.5 s of command latency."""
+    from benchmarks.latency import run_one
+
+    turn = run_one("turn", 1.5, duration_s=25.0)
+    path = run_one("path", 1.5, duration_s=25.0)
+    assert not path["left_road"] and path["overshoot_m"] < 0.5 and path["rms_last10_m"] < 0.1
+    assert turn["left_road"] and turn["rms_last10_m"] > 10 * path["rms_last10_m"]
+    calm = run_one("turn", 0.0, duration_s=25.0)
+    assert not calm["left_road"] and calm["rms_last10_m"] < 0.1  # without latency both settle
