@@ -22,6 +22,7 @@ from benchmarks.chain import MODE_TITLES
 SECTIONS = (
     "fusion_cost",
     "regard_cost",
+    "path_cost",
     "bus_hop",
     "arbiter_capacity",
     "chain",
@@ -42,6 +43,8 @@ def _section(name: str) -> tuple[Callable[[Scale, Path], dict[str, Any]], Callab
         from benchmarks import fusion_cost as mod
     elif name == "regard_cost":
         from benchmarks import regard_cost as mod  # type: ignore[no-redef]
+    elif name == "path_cost":
+        from benchmarks import path_cost as mod  # type: ignore[no-redef]
     elif name == "bus_hop":
         from benchmarks import bus_hop as mod  # type: ignore[no-redef]
     elif name == "chain":
@@ -66,6 +69,10 @@ def summary(results: dict[str, Any]) -> list[str]:
     if "target" in rc:
         t = rc["target"]
         rows.append((t["what"], f"{t['measured_ms']:.2f} ms", _met(t["met"])))
+    pc = results.get("path_cost", {})
+    if "target" in pc:
+        t = pc["target"]
+        rows.append((t["what"], f"{t['measured_ms']:.1f} ms", _met(t["met"])))
     ac = results.get("arbiter_capacity", {})
     if "target" in ac:
         t = ac["target"]

@@ -34,7 +34,8 @@ def test_suite_runs_tiny(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     results = json.loads((out / "results.json").read_text())
-    sections = ("meta", "fusion_cost", "regard_cost", "bus_hop", "arbiter_capacity", "chain")
+    sections = ("meta", "fusion_cost", "regard_cost", "path_cost", "bus_hop", "arbiter_capacity")
+    sections = (*sections, "chain")
     for section in (*sections, "startup"):
         assert section in results, section
         assert "error" not in results[section], results[section]
@@ -59,6 +60,10 @@ def test_suite_runs_tiny(tmp_path: Path) -> None:
     for case in ("arbitrate", "arbitrate_cached", "hold", "direct_sum"):
         _positive(rc["median_ms"][case], f"regard {case}")
     assert isinstance(rc["target"]["met"], bool)
+    pc = results["path_cost"]
+    assert (pc["candidates"], pc["samples"], pc["elements"]) == (51, 80, 10_000)
+    for case in ("decide", "decide_no_refine", "direct"):
+        _positive(pc["median_ms"][case], f"path {case}")
 
     bh = results["bus_hop"]
     for pinning in ("unpinned", "pinned"):

@@ -98,6 +98,9 @@ class PathConfig(CoreConfig):
         8, ge=0, le=100, description="extra rollouts between the winner's neighbours"
     )
     reach_sigmas: float = Field(4.0, gt=0, allow_inf_nan=False, description="element culling")
+    cull_cell_m: float = Field(
+        4.0, gt=0, allow_inf_nan=False, description="hash cell for elements of smaller reach"
+    )
     output: str | None = Field(
         None, description="command topic: cmd/<output> (default: the arbiter's name)"
     )
@@ -204,6 +207,8 @@ class PathCore(ArbiterCore):
         total = float(s[-1]) if len(s) else 1.0
         lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
         out = np.zeros((len(votes), xy.shape[0]))
+        # Every behavior's elements near the rollouts, pooled by kind (one pass per kind).
+        pools: dict[str, list[tuple[Any, ...]]] = {"event": [], "path": []}
         for b, v in enumerate(votes):
             mx, my = unpack_f32(v.x), unpack_f32(v.y)
             if not mx.size:
@@ -218,21 +223,109 @@ class PathCore(ArbiterCore):
                 & (my <= hi[1] + reach)
                 & (u != 0)
             )
-            if not near.any():
+            if near.any():
+                pools[v.kind].append((b, mx[near], my[near], u[near], s2[near], reach[near]))
+        for kind, rows in pools.items():
+            if not rows:
                 continue
-            mx, my, u, s2 = mx[near], my[near], u[near], s2[near]
-            per = max(1, _CHUNK // max(1, xy.shape[0] * xy.shape[1]))
-            for i0 in range(0, mx.size, per):
-                sl = slice(i0, i0 + per)
-                dx = xy[:, :, 0, None] - mx[None, None, sl]
-                dy = xy[:, :, 1, None] - my[None, None, sl]
-                var = s2[None, None, sl] + sig_v2[None, :, None]
-                p = s2[None, None, sl] / var * np.exp(-(dx * dx + dy * dy) / (2 * var))
-                if v.kind == "event":
-                    agg = p.max(axis=1)  # (candidates, elements)
-                else:
-                    agg = np.einsum("j,cji->ci", ds / total, p)  # per metre along the path
-                out[b] += agg @ u[sl]
+            who = np.concatenate([np.full(len(r[1]), r[0]) for r in rows])
+            mx, my, u, s2, reach = (np.concatenate([r[k] for r in rows]) for k in range(1, 6))
+            agg = np.zeros((xy.shape[0], mx.size))
+            small = reach <= c.cull_cell_m
+            if small.any():  # most elements: only the samples near each one
+                agg[:, small] = self._near(
+                    xy,
+                    sig_v2,
+                    ds / total,
+                    kind,
+                    mx[small],
+                    my[small],
+                    s2[small],
+                    float(reach[small].max()),
+                )
+            big = ~small
+            if big.any():  # wide elements (a far goal): against every sample
+                agg[:, big] = self._all(xy, sig_v2, ds / total, kind, mx[big], my[big], s2[big])
+            for b in np.unique(who):
+                mine = who == b
+                out[b] += agg[:, mine] @ u[mine]
+        return out
+
+    def _all(
+        self,
+        xy: NDArray[np.float64],
+        sig_v2: NDArray[np.float64],
+        w: NDArray[np.float64],
+        kind: str,
+        mx: NDArray[np.float64],
+        my: NDArray[np.float64],
+        s2: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """(candidates, elements) aggregated p_ij, every sample against every element."""
+        out = np.empty((xy.shape[0], mx.size))
+        per = max(1, _CHUNK // max(1, xy.shape[0] * xy.shape[1]))
+        for i0 in range(0, mx.size, per):
+            sl = slice(i0, i0 + per)
+            dx = xy[:, :, 0, None] - mx[None, None, sl]
+            dy = xy[:, :, 1, None] - my[None, None, sl]
+            var = s2[None, None, sl] + sig_v2[None, :, None]
+            p = s2[None, None, sl] / var * np.exp(-(dx * dx + dy * dy) / (2 * var))
+            if kind == "event":
+                out[:, sl] = p.max(axis=1)
+            else:
+                out[:, sl] = np.einsum("j,cji->ci", w, p)  # per metre along the path
+        return out
+
+    def _near(
+        self,
+        xy: NDArray[np.float64],
+        sig_v2: NDArray[np.float64],
+        w: NDArray[np.float64],
+        kind: str,
+        mx: NDArray[np.float64],
+        my: NDArray[np.float64],
+        s2: NDArray[np.float64],
+        reach: float,
+    ) -> NDArray[np.float64]:
+        """The same as :meth:`_all` for elements whose reach is at most ``reach`` (at
+        most ``cull_cell_m``): the elements are hashed into cells of that size, and each sample is compared
+        with the elements of its own and the eight neighbouring cells only (the rest
+        are beyond ``reach_sigmas`` standard deviations: their p_ij is negligible)."""
+        n_c, n_j = xy.shape[0], xy.shape[1]
+        cell = reach
+        ex = np.floor(mx / cell).astype(np.int64)
+        ey = np.floor(my / cell).astype(np.int64)
+        x0, y0 = ex.min() - 1, ey.min() - 1
+        height = int(ey.max() - y0) + 2
+        keys = (ex - x0) * height + (ey - y0)
+        order = np.argsort(keys, kind="stable")
+        cells, starts, counts = np.unique(keys[order], return_index=True, return_counts=True)
+        table = np.full((len(cells) + 1, int(counts.max())), -1, dtype=np.int64)  # last: empty
+        slot = np.arange(len(order)) - np.repeat(starts, counts)
+        table[np.repeat(np.arange(len(cells)), counts), slot] = order
+        pts = xy.reshape(-1, 2)
+        sx = np.floor(pts[:, 0] / cell).astype(np.int64) - x0
+        sy = np.floor(pts[:, 1] / cell).astype(np.int64) - y0
+        groups = []
+        for ox in (-1, 0, 1):
+            for oy in (-1, 0, 1):
+                k = (sx + ox) * height + (sy + oy)
+                pos = np.clip(np.searchsorted(cells, k), 0, len(cells) - 1)
+                hit = (cells[pos] == k) & (sy + oy >= 0) & (sy + oy < height)
+                groups.append(table[np.where(hit, pos, len(cells))])
+        cand = np.concatenate(groups, axis=1)  # (samples, 9 * per cell) element indices
+        sample, col = np.nonzero(cand >= 0)
+        elem = cand[sample, col]
+        j = sample % n_j
+        var = s2[elem] + sig_v2[j]
+        dx = pts[sample, 0] - mx[elem]
+        dy = pts[sample, 1] - my[elem]
+        p = s2[elem] / var * np.exp(-(dx * dx + dy * dy) / (2 * var))
+        out = np.zeros((n_c, mx.size))
+        if kind == "event":
+            np.maximum.at(out, (sample // n_j, elem), p)
+        else:
+            np.add.at(out, (sample // n_j, elem), p * w[j])
         return out
 
     # -- deciding ----------------------------------------------------------------
