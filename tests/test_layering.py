@@ -40,6 +40,7 @@ LAYERS: dict[str, int] = {
     "deploy": 6,
     "demo": 6,
     "figure4": 6,
+    "figure5": 6,
     "record": 6,
     "testing": 6,
     "cli": 6,

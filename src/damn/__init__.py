@@ -14,9 +14,9 @@ Layers, bottom to top; a module imports only from layers below it
 5. ``behavior``, ``arbiters``, ``arbiter``, ``modes``, ``gate``, ``bridge``, ``pantilt``, ``sim`` — the
    components: behaviors, arbiter cores and their node, the mode manager, the
    safety gate, the vehicle and pan-tilt bridges, the simulator.
-6. ``deploy``, ``demo``, ``figure4``, ``record``, ``testing``, ``cli`` — deployments and
-   their supervisor, the demo, the field-of-regard figure, recordings, test helpers, the
-   ``damn`` command.
+6. ``deploy``, ``demo``, ``figure4``, ``figure5``, ``record``, ``testing``, ``cli`` —
+   deployments and their supervisor, the demo, the field-of-regard and path-arbiter
+   figures, recordings, test helpers, the ``damn`` command.
 
 A package's submodules share its layer (``arbiters.store`` is layer 5).
 Only the names below are the public API; everything else may change.

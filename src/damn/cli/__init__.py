@@ -11,7 +11,7 @@ The commands live in one module per family, each registering on the shared
 ``app`` of :mod:`damn.cli.common` (which also holds the connection options and
 the helpers):
 
-- :mod:`damn.cli.mission`: ``run``, ``figure3``, ``figure4``, ``demo``, ``bench``;
+- :mod:`damn.cli.mission`: ``run``, ``figure3``, ``figure4``, ``figure5``, ``demo``, ``bench``;
 - :mod:`damn.cli.deploy`: ``check``, ``up``, ``down``, ``ps``, ``logs``,
   ``start``, ``stop``, ``swap``, ``estop``, ``mode``, ``weights``;
 - :mod:`damn.cli.bus`: ``version``, ``echo``, ``pub``, ``nodes``, ``router``,
@@ -38,6 +38,7 @@ _HELP_ORDER = (
     "router",
     "figure3",
     "figure4",
+    "figure5",
     "check",
     "up",
     "ps",

@@ -1,6 +1,7 @@
 """The mission commands: run one node, reproduce Figure 3, fly the demo, benchmark.
 
 ``damn run`` (one node as this process), ``damn figure4`` (field-of-regard voting),
+``damn figure5`` (the map-based path arbiter),
 ``damn figure3`` (the paper's command
 fusion figure), ``damn demo`` (the simulated mission over Zenoh) and the
 ``damn bench`` sub-app (``damn bench nav``, imported only when it runs).
@@ -93,6 +94,28 @@ def figure4(
         typer.echo(json.dumps(d))
     else:
         typer.echo(format_figure4(result))
+        if out is not None:
+            typer.echo(f"wrote {out}")
+
+
+@app.command()
+def figure5(
+    out: Annotated[Path | None, typer.Option(help="Write the picture to this PNG.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """The paper's Figure 5 (map-based path arbiter): a scene, the choice, a picture."""
+    from damn.figure5 import compute_figure5, format_figure5, render_figure5_png
+
+    result = compute_figure5()
+    if out is not None:
+        render_figure5_png(result, out)
+    if as_json:
+        d = result.as_dict()
+        if out is not None:
+            d["png"] = str(out)
+        typer.echo(json.dumps(d))
+    else:
+        typer.echo(format_figure5(result))
         if out is not None:
             typer.echo(f"wrote {out}")
 
