@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from damn.arbiters import ArbiterNode
+from damn.arbiters.path import PathCore
 from damn.behavior import Behavior
 from damn.bridge import VehicleBridge
 from damn.clock import NS, ManualClock
@@ -228,15 +229,21 @@ def run_lockstep(
     simulator's status rate), ``strategy``, ``interpolate``, ``seed``, ``deployment``
     and lockstep counters.
     """
-    if strategy not in STRATEGIES:
-        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    if strategy not in (*STRATEGIES, "path"):
+        raise ValueError(f"strategy must be one of {(*STRATEGIES, 'path')}, got {strategy!r}")
     path = Path(deployment_path)
     add_project_paths(path)
     sc = load_scenario(scenario)
     limit = time_limit_s if time_limit_s is not None else sc.time_limit
     wall0 = time.monotonic()
-    dep = build_demo_deployment(path, scenario=scenario, seed=seed, speedup=1.0, strategy=strategy)
+    # "path": the deployment's path arbiter (maximum expected utility) has no strategy.
+    turn_strategy = None if strategy == "path" else strategy
+    dep = build_demo_deployment(
+        path, scenario=scenario, seed=seed, speedup=1.0, strategy=turn_strategy
+    )
     sim, bridge, arbiter, behaviors = _nodes(dep, interpolate, dt, disable, params)
+    if (strategy == "path") != any(isinstance(c, PathCore) for c in arbiter.cores):
+        raise ValueError(f"strategy {strategy!r} does not match {path.name}'s arbiter")
 
     async def go() -> tuple[_Outcome, int]:
         async with Lockstep(ManualClock(EPOCH_NS)) as ls:
@@ -718,7 +725,9 @@ def bench_nav(
     """``damn bench nav``: the default (or ``--quick``) suite on ``deployment`` under every
     strategy; fusion again with the rate loops out of phase (3 phase seeds, see
     :func:`run_lockstep`); when the deployment has a ``planner`` process, fusion without
-    it (a purely reactive mission) and with it voting at 2 Hz; and the averaging dilemma
+    it (a purely reactive mission) and with it voting at 2 Hz; the path arbiter
+    (``path.toml`` next to ``deployment``, when present) on the same scenarios; and the
+    averaging dilemma
     (``dilemma.toml`` next to ``deployment``, when present) on ``average_trap``.
 
     Each part goes into its own folder of ``out_dir`` (``results.json``, ``results.md``,
@@ -778,6 +787,17 @@ def bench_nav(
             phase_seeds=(None, 1, 2, 3),
             title="Ablation: fusion with the planner voting at 2 Hz (its default) instead of "
             "0.5 Hz (in phase, and 3 phase seeds)",
+        )
+    path_dep = deployment.parent / "path.toml"
+    if path_dep.is_file() and path_dep.resolve() != deployment.resolve():
+        part(
+            "path",
+            path_dep,
+            scenarios,
+            strategies=("path",),
+            interpolate=(True,),
+            title=f"The path arbiter ({path_dep.name}: maximum expected utility over utility "
+            "votes, same scenarios)",
         )
     dil = dilemma if dilemma is not None else deployment.parent / "dilemma.toml"
     if dil.is_file() and dil.resolve() != deployment.resolve():

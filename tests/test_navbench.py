@@ -103,3 +103,12 @@ def test_default_scenarios() -> None:
     assert "default" in specs and "average_trap" in specs
     kinds = {s.split(":")[1] for s in specs if s.startswith("gen:")}
     assert kinds == {"clutter", "corridor", "u_trap", "road", "narrow_gap"}
+
+
+def test_the_path_arbiter_runs_in_lockstep_on_the_default_scenario() -> None:
+    """The benchmark's ``path`` column: deployments/path.toml, the same scenario."""
+    kw: dict[str, Any] = {"scenario": "default", "seed": 0, "strategy": "path", "interpolate": True}
+    r = run_lockstep(ROOT / "deployments" / "path.toml", **kw)
+    assert r["reached_goal"] is True and r["collisions"] == 0, {k: r[k] for k in ("reason",)}
+    with pytest.raises(ValueError, match="does not match"):
+        run_lockstep(DEMO, **kw)

@@ -47,7 +47,7 @@ def build_demo_deployment(
         overrides["strategy"] = strategy
     if sc.road is None:
         for proc in data.get("process", []):
-            if str(proc.get("entry", "")).endswith(":FollowRoad"):
+            if str(proc.get("entry", "")).endswith((":FollowRoad", ":RoadUtility")):
                 proc["enabled"] = False  # nothing to follow in this scenario
     return parse_deployment(data, str(path), overrides)
 
