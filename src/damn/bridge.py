@@ -57,6 +57,7 @@ import msgspec
 from damn.bus import Subscription
 from damn.gate import BridgeCounters as BridgeCounters
 from damn.gate import GatedBridge, GateMode, finite
+from damn.geometry import toward
 from damn.messages import DriveCommand, VehicleState
 
 BridgeMode = GateMode
@@ -132,23 +133,17 @@ class Limits:
         """Move from ``prev`` toward ``target`` (both ``(curvature, speed)``) in ``dt`` s."""
         pk, pv = prev
         tk, tv = target
-        k = _toward(
+        k = toward(
             pk, tk, None if self.max_curvature_rate is None else self.max_curvature_rate * dt
         )
         if pv * tv < 0:  # reversing direction: come to a stop first
             tv = 0.0
         if abs(tv) > abs(pv):
-            v = _toward(pv, tv, None if self.max_accel is None else self.max_accel * dt)
+            v = toward(pv, tv, None if self.max_accel is None else self.max_accel * dt)
         else:
             decel = self.decel
-            v = _toward(pv, tv, None if decel is None else decel * dt)
+            v = toward(pv, tv, None if decel is None else decel * dt)
         return k, v
-
-
-def _toward(cur: float, target: float, max_step: float | None) -> float:
-    if max_step is None:
-        return target
-    return cur + min(max(target - cur, -max_step), max_step)
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,11 +17,20 @@ __all__ = [
     "points_to_vehicle_frame",
     "relative_pose",
     "scan_points",
+    "toward",
     "wrap_angle",
     "wrap_angles",
 ]
 
 _TWO_PI = 2.0 * math.pi
+
+
+def toward(cur: float, target: float, max_step: float | None) -> float:
+    """``target``, or the value ``max_step`` from ``cur`` in its direction when it is
+    farther (``None``: no limit). The one rate-limit step of every bridge and head."""
+    if max_step is None:
+        return target
+    return cur + min(max(target - cur, -max_step), max_step)
 
 
 def wrap_angle(a: float) -> float:

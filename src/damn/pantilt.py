@@ -35,6 +35,7 @@ from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 import msgspec
 
 from damn.gate import GatedBridge, finite
+from damn.geometry import toward
 from damn.messages import HeadState, PanTiltCommand
 
 OnLoss = Literal["hold", "park"]
@@ -107,16 +108,13 @@ class HeadLimits:
     ) -> tuple[float, float]:
         """Move from ``prev`` toward ``target`` (both ``(pan, tilt)``) in ``dt`` s."""
         return (
-            _toward(prev[0], target[0], self.pan_rate_max, dt),
-            _toward(prev[1], target[1], self.tilt_rate_max, dt),
+            toward(
+                prev[0], target[0], None if self.pan_rate_max is None else self.pan_rate_max * dt
+            ),
+            toward(
+                prev[1], target[1], None if self.tilt_rate_max is None else self.tilt_rate_max * dt
+            ),
         )
-
-
-def _toward(cur: float, target: float, rate: float | None, dt: float) -> float:
-    if rate is None:
-        return target
-    step = rate * dt
-    return cur + min(max(target - cur, -step), step)
 
 
 class PanTiltBridge(GatedBridge[PanTiltCommand, HeadState, HeadDriver]):

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from damn.camera import HeadModel, fill_polygon
+from damn.geometry import toward
 
 
 @dataclass
@@ -57,14 +58,10 @@ class SimHead:
         if self.target is None:
             self.rates = (0.0, 0.0)
             return
-        p = _toward(self.pan, self.target[0], self.pan_rate * dt)
-        t = _toward(self.tilt, self.target[1], self.tilt_rate * dt)
+        p = toward(self.pan, self.target[0], self.pan_rate * dt)
+        t = toward(self.tilt, self.target[1], self.tilt_rate * dt)
         self.rates = ((p - self.pan) / dt, (t - self.tilt) / dt)
         self.pan, self.tilt = p, t
-
-
-def _toward(cur: float, target: float, step: float) -> float:
-    return cur + min(max(target - cur, -step), step)
 
 
 @dataclass
