@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 from pydantic import Field
 
 from damn.clock import NS
+from damn.fusion import interpolate_peak
 from damn.messages import (
     BehaviorEntry,
     DriveCommand,
@@ -411,13 +412,8 @@ class PathCore(ArbiterCore):
         ks = np.linspace(a, b, 2 * (self.config.refine // 2) + 3)
         xy, s = self.rollouts(pose, kappa0, inflight, self.plans(ks, np.zeros(0)))
         eu = share @ self.expected(xy, s, votes)
-        i = int(np.argmax(eu))
-        if i == 0 or i == len(ks) - 1:
-            return float(ks[i])
-        y0, y1, y2 = eu[i - 1], eu[i], eu[i + 1]
-        denom = y0 - 2 * y1 + y2
-        off = 0.0 if denom >= 0 else 0.5 * (y0 - y2) / denom
-        return float(ks[i] + max(-0.5, min(0.5, off)) * (ks[1] - ks[0]))
+        peak = interpolate_peak(eu)  # the parabola through the best three, as every arbiter
+        return float(ks[0] + peak.position * (ks[1] - ks[0]))
 
     def _lines(
         self,

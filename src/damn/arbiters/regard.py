@@ -66,8 +66,8 @@ from damn.messages import (
     PanTiltCommand,
     Pose2D,
     RegionVotes,
-    SpaceSpec,
     pack_f32,
+    space_spec,
     unpack_f32,
 )
 from damn.spaces import CommandSpace, GridSpace
@@ -364,10 +364,6 @@ class RegardScorer:
 # =========================================================================== the core
 
 
-def _axis_spec(space: CommandSpace) -> SpaceSpec:
-    return SpaceSpec(kind=space.kind, lo=space.lo, hi=space.hi, n=space.n)  # type: ignore[arg-type]
-
-
 class RegardCore(ArbiterCore):
     """Fuses RegionVotes into a PanTiltCommand on ``cmd/<name>`` (see the module)."""
 
@@ -382,7 +378,7 @@ class RegardCore(ArbiterCore):
         c = self.config
         self.head = c.head()
         self.grid = c.grid()
-        self.axes = [_axis_spec(self.grid.x), _axis_spec(self.grid.y)]
+        self.axes = [space_spec(self.grid.x), space_spec(self.grid.y)]
         self.scorer = RegardScorer(
             self.head, self.grid, math.radians(c.az_bin_deg), math.radians(c.el_bin_deg)
         )
