@@ -101,6 +101,26 @@ def fade(abs_offset: float, full: float, fade_distance: float) -> float:
     return max(0.0, 1.0 - (abs_offset - full) / fade_distance)
 
 
+def road_from(
+    road: Sequence[Sequence[float]] | None, width: float | None, scenario: str | None
+) -> tuple[Sequence[Sequence[float]], float]:
+    """The road's centerline and full width (m): as given, or a scenario's (``width``
+    given overrides the scenario's); ValueError when neither is given."""
+    if road is None:
+        if scenario is None:
+            raise ValueError("give road [[x, y], ...] and width (m), or a scenario")
+        from damn.sim import load_scenario
+
+        sc = load_scenario(scenario)
+        if sc.road is None:
+            raise ValueError(f"scenario {sc.name!r} has no road")
+        road = [list(p) for p in sc.road.points]
+        width = sc.road.width if width is None else width
+    if width is None:
+        raise ValueError("width (the road's full width, m) is required with road")
+    return road, width
+
+
 class FollowRoad(TurnBehavior):
     """Votes for the curvature that brings the vehicle onto and along a road centerline.
 
@@ -138,18 +158,7 @@ class FollowRoad(TurnBehavior):
         **kwargs: Any,
     ) -> None:
         super().__init__(name, **kwargs)
-        if road is None:
-            if scenario is None:
-                raise ValueError("give road [[x, y], ...] and width (m), or a scenario")
-            from damn.sim import load_scenario
-
-            sc = load_scenario(scenario)
-            if sc.road is None:
-                raise ValueError(f"scenario {sc.name!r} has no road")
-            road = [list(p) for p in sc.road.points]
-            width = sc.road.width if width is None else width
-        if width is None:
-            raise ValueError("width (the road's full width, m) is required with road")
+        road, width = road_from(road, width, scenario)
         self.road = Polyline(road)
         self.width = positive(width, "width")
         self.lookahead = positive(lookahead, "lookahead")

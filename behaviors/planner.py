@@ -161,6 +161,26 @@ class Grid:
         return None
 
 
+def plan_route(
+    grid: Grid,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    inflate: float,
+    resolution: float,
+) -> Polyline | None:
+    """A* on ``grid`` from world ``start`` to ``goal`` (each snapped to the nearest free
+    cell); the path as a polyline from ``start`` to ``goal`` (m), or None when none exists."""
+    snap = max(inflate + 2.0 * resolution, 1.0)
+    a = grid.nearest_free(*start, snap)
+    b = grid.nearest_free(*goal, snap)
+    if a is None or b is None:
+        return None
+    cells = grid.astar(a, b)
+    if cells is None:
+        return None
+    return Polyline([start, *(grid.center(i, j) for i, j in cells), goal])
+
+
 class GlobalPlanner(TurnBehavior):
     """Votes for the arc that follows an A* plan on the scenario's a-priori map.
 
@@ -247,16 +267,7 @@ class GlobalPlanner(TurnBehavior):
     def make_plan(self, x: float, y: float) -> Polyline | None:
         """A* from world ``(x, y)`` to the goal; the path as a polyline starting at ``(x, y)``
         and ending at the goal (m), or None when no path exists."""
-        snap = max(self.inflate + 2.0 * self.resolution, 1.0)
-        start = self.grid.nearest_free(x, y, snap)
-        goal = self.grid.nearest_free(*self.goal, snap)
-        if start is None or goal is None:
-            return None
-        cells = self.grid.astar(start, goal)
-        if cells is None:
-            return None
-        pts = [(x, y), *(self.grid.center(i, j) for i, j in cells), self.goal]
-        return Polyline(pts)
+        return plan_route(self.grid, (x, y), self.goal, self.inflate, self.resolution)
 
     def _replan(self, x: float, y: float, stamp_ns: int) -> None:
         self._plan_ns = stamp_ns

@@ -27,8 +27,8 @@ from damn import Input, Inputs
 from damn.behavior import Elements, UtilityBehavior
 from damn.messages import Pose2D, RangeScan
 
-from .follow_road import Polyline
-from .planner import Grid
+from .follow_road import Polyline, road_from
+from .planner import Grid, plan_route
 from .seek_goal import parse_point, positive
 
 Empty: Elements = (np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0))
@@ -107,18 +107,7 @@ class RoadUtility(UtilityBehavior):
         radius: float | None = None,
         **kwargs: Any,
     ) -> None:
-        if road is None:
-            if scenario is None:
-                raise ValueError("give road [[x, y], ...] and width (m), or a scenario")
-            from damn.sim import load_scenario
-
-            sc = load_scenario(scenario)
-            if sc.road is None:
-                raise ValueError(f"scenario {sc.name!r} has no road")
-            road = [list(p) for p in sc.road.points]
-            width = sc.road.width if width is None else width
-        if width is None:
-            raise ValueError("width (the road's full width, m) is required with road")
+        road, width = road_from(road, width, scenario)
         kwargs.setdefault("rate_hz", 2.0)
         kwargs.setdefault("ttl_s", 5.0)
         super().__init__(name, radius=radius or positive(width, "width") / 4, **kwargs)
@@ -215,15 +204,7 @@ class RouteUtility(UtilityBehavior):
         self._plan_ns: int | None = None
 
     def make_plan(self, x: float, y: float) -> Polyline | None:
-        snap = max(self.inflate + 2.0 * self.resolution, 1.0)
-        start = self.grid.nearest_free(x, y, snap)
-        goal = self.grid.nearest_free(*self.goal, snap)
-        if start is None or goal is None:
-            return None
-        cells = self.grid.astar(start, goal)
-        if cells is None:
-            return None
-        return Polyline([(x, y), *(self.grid.center(i, j) for i, j in cells), self.goal])
+        return plan_route(self.grid, (x, y), self.goal, self.inflate, self.resolution)
 
     def vote(self, inputs: Inputs) -> Elements | None:
         st = inputs.state
