@@ -63,15 +63,20 @@ def figure3(
         result = compute_figure3(bins=bins, vote_width=vote_width, smoothing=smoothing)
     except ValueError as e:
         fail(str(e))
+    _figure(result, format_figure3, render_figure3_png, out, as_json)
+
+
+def _figure(result: Any, fmt: Any, render: Any, out: Path | None, as_json: bool) -> None:
+    """Print a figure's result (text or one JSON object) and draw it to ``out``."""
     if out is not None:
-        render_figure3_png(result, out)
+        render(result, out)
     if as_json:
         d = result.as_dict()
         if out is not None:
             d["png"] = str(out)
         typer.echo(json.dumps(d))
     else:
-        typer.echo(format_figure3(result))
+        typer.echo(fmt(result))
         if out is not None:
             typer.echo(f"wrote {out}")
 
@@ -84,18 +89,7 @@ def figure4(
     """The paper's Figure 4 (field-of-regard voting): a scene, the choice, a picture."""
     from damn.figure4 import compute_figure4, format_figure4, render_figure4_png
 
-    result = compute_figure4()
-    if out is not None:
-        render_figure4_png(result, out)
-    if as_json:
-        d = result.as_dict()
-        if out is not None:
-            d["png"] = str(out)
-        typer.echo(json.dumps(d))
-    else:
-        typer.echo(format_figure4(result))
-        if out is not None:
-            typer.echo(f"wrote {out}")
+    _figure(compute_figure4(), format_figure4, render_figure4_png, out, as_json)
 
 
 @app.command()
@@ -106,18 +100,7 @@ def figure5(
     """The paper's Figure 5 (map-based path arbiter): a scene, the choice, a picture."""
     from damn.figure5 import compute_figure5, format_figure5, render_figure5_png
 
-    result = compute_figure5()
-    if out is not None:
-        render_figure5_png(result, out)
-    if as_json:
-        d = result.as_dict()
-        if out is not None:
-            d["png"] = str(out)
-        typer.echo(json.dumps(d))
-    else:
-        typer.echo(format_figure5(result))
-        if out is not None:
-            typer.echo(f"wrote {out}")
+    _figure(compute_figure5(), format_figure5, render_figure5_png, out, as_json)
 
 
 @app.command()
