@@ -307,14 +307,17 @@ class PathCore(ArbiterCore):
         pts = xy.reshape(-1, 2)
         sx = np.floor(pts[:, 0] / cell).astype(np.int64) - x0
         sy = np.floor(pts[:, 1] / cell).astype(np.int64) - y0
-        groups = []
-        for ox in (-1, 0, 1):
-            for oy in (-1, 0, 1):
-                k = (sx + ox) * height + (sy + oy)
-                pos = np.clip(np.searchsorted(cells, k), 0, len(cells) - 1)
-                hit = (cells[pos] == k) & (sy + oy >= 0) & (sy + oy < height)
-                groups.append(table[np.where(hit, pos, len(cells))])
-        cand = np.concatenate(groups, axis=1)  # (samples, 9 * per cell) element indices
+        width = int(ex.max() - x0) + 2
+        # A dense map from grid cell to its row of the table (the last row: no element),
+        # so the nine neighbours of every sample are one gather.
+        rows = np.full(width * height, len(cells), dtype=np.int64)
+        rows[cells] = np.arange(len(cells))
+        ox, oy = np.meshgrid([-1, 0, 1], [-1, 0, 1])
+        cx = sx[:, None] + ox.ravel()[None, :]
+        cy = sy[:, None] + oy.ravel()[None, :]
+        inside = (cx >= 0) & (cx < width) & (cy >= 0) & (cy < height)
+        row = np.where(inside, rows[np.where(inside, cx * height + cy, 0)], len(cells))
+        cand = table[row].reshape(len(pts), -1)  # (samples, 9 * per cell) element indices
         sample, col = np.nonzero(cand >= 0)
         elem = cand[sample, col]
         j = sample % n_j
