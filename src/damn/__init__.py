@@ -35,7 +35,16 @@ from damn.arbiters import (
     TurnCore,
     VoteStore,
 )
-from damn.behavior import Behavior, GridBehavior, Input, Inputs, SpeedBehavior, TurnBehavior
+from damn.behavior import (
+    Behavior,
+    GridBehavior,
+    Input,
+    Inputs,
+    RegionBehavior,
+    SpeedBehavior,
+    TurnBehavior,
+    UtilityBehavior,
+)
 from damn.bus import Bus, Statistics
 from damn.clock import Clock, ManualClock, Rate, SimClock, SystemClock
 from damn.fusion import (
@@ -109,6 +118,7 @@ __all__ = [
     "NoValidVotes",
     "Node",
     "Rate",
+    "RegionBehavior",
     "SafetyGate",
     "SimClock",
     "SpeedBehavior",
@@ -118,6 +128,7 @@ __all__ = [
     "Topics",
     "TurnBehavior",
     "TurnCore",
+    "UtilityBehavior",
     "VoteStore",
     "WireError",
     "ZenohSettings",

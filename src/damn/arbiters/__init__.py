@@ -4,6 +4,9 @@
 - :mod:`damn.arbiters.core` — :class:`ArbiterCore` (declare vote, command and config
   types; ``decide`` once per cycle) and :class:`Decision`.
 - :mod:`damn.arbiters.steer` — the turn, speed and drive cores (the paper's first scheme).
+- :mod:`damn.arbiters.regard` — the field-of-regard core (the second: a pan-tilt camera).
+- :mod:`damn.arbiters.path` — the path core (the third: maximum expected utility).
+- :mod:`damn.arbiters.joint` — joint curvature-speed fusion.
 - :mod:`damn.arbiters.node` — :class:`ArbiterNode`, the process hosting any list of cores.
 """
 
@@ -13,6 +16,8 @@ from damn.geometry import angle_diff
 
 from .core import ArbiterCore, CoreConfig, Decision
 from .node import ArbiterNode, Kind
+from .path import PathConfig, PathCore
+from .regard import RegardConfig, RegardCore
 from .steer import ArbiterConfig, CycleResult, DriveCore, SpeedCore, Strategy, TurnCore
 from .store import STORE_REASONS, Kept, Rules, Status, VoteStore
 
@@ -27,6 +32,10 @@ __all__ = [
     "DriveCore",
     "Kept",
     "Kind",
+    "PathConfig",
+    "PathCore",
+    "RegardConfig",
+    "RegardCore",
     "Rules",
     "SpeedCore",
     "Status",
