@@ -50,6 +50,7 @@ curvature. The command is a :class:`~damn.messages.DriveCommand` on
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any, ClassVar
 
@@ -107,6 +108,91 @@ class PathConfig(CoreConfig):
     )
 
 
+class UtilityField:
+    """A ``path`` vote's expected-utility field, pre-blurred for the vehicle's position
+    uncertainty: on a world grid of step ``h``, for each level sigma_L of ``levels``,
+
+        F_L(x) = sum_i U_i s_i^2 / (s_i^2 + sigma_L^2) exp(-|x - mu_i|^2 / 2 (s_i^2 + sigma_L^2)),
+
+    so a path candidate's expected utility is ``sum_j w_j F(x_j, sigma_j)``, a lookup
+    per sample (bilinear in x, linear in sigma between levels) instead of a sum over the
+    elements. Built once per vote (the arbiter caches it); exact at the grid nodes, with
+    ``h`` at most half the narrowest element's spread."""
+
+    def __init__(
+        self,
+        vote: UtilityVotes,
+        levels: NDArray[np.float64],
+        reach_sigmas: float,
+        max_cells: int = 4_000_000,
+    ) -> None:
+        u = unpack_f32(vote.utility)
+        keep = u != 0
+        mx, my, u = unpack_f32(vote.x)[keep], unpack_f32(vote.y)[keep], u[keep]
+        s2 = vote.radius**2 + unpack_f32(vote.sigma)[keep] ** 2
+        self.levels = np.asarray(levels, dtype=np.float64)
+        self.empty = not len(mx)
+        if self.empty:
+            return
+        margin = reach_sigmas * math.sqrt(float(s2.max()) + float(self.levels.max()) ** 2)
+        lo = np.array([mx.min(), my.min()]) - margin
+        hi = np.array([mx.max(), my.max()]) + margin
+        h = min(0.25, math.sqrt(float(s2.min())) / 2)
+        while np.prod(np.ceil((hi - lo) / h) + 1) * len(self.levels) > max_cells:
+            h *= 1.5  # a coarser grid rather than an unbounded one
+        self.h, self.lo = h, lo
+        self.nx, self.ny = (int(v) for v in np.ceil((hi - lo) / h) + 1)
+        self.grids = np.zeros((len(self.levels), self.ny, self.nx))
+        ci = np.rint((mx - lo[0]) / h).astype(np.intp)
+        cj = np.rint((my - lo[1]) / h).astype(np.intp)
+        for level, sigma in enumerate(self.levels):
+            var = s2 + sigma * sigma
+            amp = u * s2 / var
+            r = math.ceil(reach_sigmas * math.sqrt(float(var.max())) / h)
+            k = np.arange(-r, r + 1)
+            cols = np.clip(ci[:, None] + k, 0, self.nx - 1)
+            rows = np.clip(cj[:, None] + k, 0, self.ny - 1)
+            gx = np.exp(-((lo[0] + cols * h - mx[:, None]) ** 2) / (2 * var[:, None]))
+            gy = np.exp(-((lo[1] + rows * h - my[:, None]) ** 2) / (2 * var[:, None]))
+            per = max(1, 2_000_000 // (len(k) ** 2))
+            for i0 in range(0, len(mx), per):
+                sl = slice(i0, i0 + per)
+                patch = amp[sl, None, None] * gy[sl, :, None] * gx[sl, None, :]
+                np.add.at(self.grids[level], (rows[sl, :, None], cols[sl, None, :]), patch)
+
+    def sample(self, pts: NDArray[np.float64], sigma: NDArray[np.float64]) -> NDArray[np.float64]:
+        """F at world points ``pts`` (M, 2) for position uncertainties ``sigma`` (M,); 0
+        outside the grid."""
+        if self.empty:
+            return np.zeros(len(pts))
+        fx = (pts[:, 0] - self.lo[0]) / self.h
+        fy = (pts[:, 1] - self.lo[1]) / self.h
+        inside = (fx >= 0) & (fx <= self.nx - 1) & (fy >= 0) & (fy <= self.ny - 1)
+        x0 = np.clip(np.floor(fx).astype(np.intp), 0, self.nx - 2)
+        y0 = np.clip(np.floor(fy).astype(np.intp), 0, self.ny - 2)
+        tx, ty = np.clip(fx - x0, 0, 1), np.clip(fy - y0, 0, 1)
+
+        def at(g: NDArray[np.float64]) -> NDArray[np.float64]:
+            v: NDArray[np.float64] = (
+                g[y0, x0] * (1 - tx) * (1 - ty)
+                + g[y0, x0 + 1] * tx * (1 - ty)
+                + g[y0 + 1, x0] * (1 - tx) * ty
+                + g[y0 + 1, x0 + 1] * tx * ty
+            )
+            return v
+
+        if len(self.levels) == 1:
+            out = at(self.grids[0])
+        else:
+            f = np.interp(sigma, self.levels, np.arange(len(self.levels)))
+            l0 = np.clip(np.floor(f).astype(np.intp), 0, len(self.levels) - 2)
+            t = f - l0
+            vals = np.stack([at(g) for g in self.grids])  # (levels, M)
+            m = np.arange(len(pts))
+            out = vals[l0, m] * (1 - t) + vals[l0 + 1, m] * t
+        return np.where(inside, out, 0.0)
+
+
 class PathCore(ArbiterCore):
     """Fuses UtilityVotes by maximum expected utility into a DriveCommand (see the module)."""
 
@@ -128,9 +214,25 @@ class PathCore(ArbiterCore):
         self.history: deque[tuple[int, float]] = deque()  # (stamp, curvature) sent
         self.state: VehicleState | None = None
         self.last_eu: NDArray[np.float64] | None = None
+        self._fields: dict[str, tuple[tuple[Any, ...], UtilityField]] = {}
 
     def observe(self, state: VehicleState) -> None:
         self.state = state
+
+    def field(self, vote: UtilityVotes, length: float) -> UtilityField:
+        """The pre-blurred field of a ``path`` vote, cached until the vote changes."""
+        c = self.config
+        if c.sigma_per_m == 0:
+            levels = np.array([c.sigma0_m])
+        else:
+            levels = np.linspace(c.sigma0_m, c.sigma0_m + c.sigma_per_m * length, 4)
+        h = vote.header
+        key = (h.instance, h.seq, h.stamp_ns, tuple(levels.tolist()))
+        got = self._fields.get(h.source)
+        if got is None or got[0] != key:
+            got = (key, UtilityField(vote, levels, c.reach_sigmas))
+            self._fields[h.source] = got
+        return got[1]
 
     def outputs(self) -> dict[str, type[Message]]:
         return {self.config.output or self.name: DriveCommand}
@@ -208,9 +310,19 @@ class PathCore(ArbiterCore):
         total = float(s[-1]) if len(s) else 1.0
         lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
         out = np.zeros((len(votes), xy.shape[0]))
-        # Every behavior's elements near the rollouts, pooled by kind (one pass per kind).
-        pools: dict[str, list[tuple[Any, ...]]] = {"event": [], "path": []}
+        # Path votes: a lookup per sample in their pre-blurred field.
+        sig_v = np.sqrt(sig_v2)
+        pts = xy.reshape(-1, 2)
         for b, v in enumerate(votes):
+            if v.kind == "path":
+                f = self.field(v, float(s[-1]))
+                vals = f.sample(pts, np.tile(sig_v, xy.shape[0])).reshape(xy.shape[:2])
+                out[b] = vals @ (ds / total)
+        # Event votes: every behavior's elements near the rollouts, pooled, exactly.
+        pools: dict[str, list[tuple[Any, ...]]] = {"event": []}
+        for b, v in enumerate(votes):
+            if v.kind != "event":
+                continue
             mx, my = unpack_f32(v.x), unpack_f32(v.y)
             if not mx.size:
                 continue
