@@ -203,3 +203,27 @@ def test_under_latency_the_path_arbiter_stays_on_the_road_where_pursuit_oscillat
     assert turn["left_road"] and turn["rms_last10_m"] > 10 * path["rms_last10_m"]
     calm = run_one("turn", 0.0, duration_s=25.0)
     assert not calm["left_road"] and calm["rms_last10_m"] < 0.1  # without latency both settle
+
+
+def test_the_pre_blurred_field_matches_the_exact_sum() -> None:
+    """A path vote's field, looked up, against the closed form summed over its elements."""
+    from damn.arbiters.path import UtilityField
+
+    rng = np.random.default_rng(5)
+    n = 200
+    xs, ys = rng.uniform(0, 20, n), rng.uniform(-5, 5, n)
+    us = rng.uniform(-1, 1, n)
+    v = vote("road", list(xs), list(ys), list(us), sigma=0.1, radius=0.5, kind="path")
+    levels = np.array([0.0, 0.3, 0.6])
+    f = UtilityField(v, levels, reach_sigmas=4.0)
+    pts = np.column_stack([rng.uniform(0, 20, 500), rng.uniform(-5, 5, 500)])
+    for sigma in (0.0, 0.3, 0.45, 0.6):
+        s2 = 0.5**2 + 0.1**2
+        var = s2 + sigma**2
+        d2 = (pts[:, None, 0] - xs[None, :]) ** 2 + (pts[:, None, 1] - ys[None, :]) ** 2
+        exact = (us[None, :] * s2 / var * np.exp(-d2 / (2 * var))).sum(axis=1)
+        got = f.sample(pts, np.full(len(pts), sigma))
+        # Bilinear on a grid of a quarter of the spread, and linear between levels.
+        tol = 0.02 if sigma in (0.0, 0.3, 0.6) else 0.05
+        assert np.abs(got - exact).max() <= tol * np.abs(exact).max()
+    assert f.sample(np.array([[500.0, 500.0]]), np.zeros(1))[0] == 0.0  # off the grid

@@ -117,7 +117,7 @@ class UtilityField:
     so a path candidate's expected utility is ``sum_j w_j F(x_j, sigma_j)``, a lookup
     per sample (bilinear in x, linear in sigma between levels) instead of a sum over the
     elements. Built once per vote (the arbiter caches it); exact at the grid nodes, with
-    ``h`` at most half the narrowest element's spread."""
+    ``h`` at most a quarter of the narrowest element's spread (bilinear: about 1 %)."""
 
     def __init__(
         self,
@@ -137,7 +137,7 @@ class UtilityField:
         margin = reach_sigmas * math.sqrt(float(s2.max()) + float(self.levels.max()) ** 2)
         lo = np.array([mx.min(), my.min()]) - margin
         hi = np.array([mx.max(), my.max()]) + margin
-        h = min(0.25, math.sqrt(float(s2.min())) / 2)
+        h = min(0.25, math.sqrt(float(s2.min())) / 4)
         while np.prod(np.ceil((hi - lo) / h) + 1) * len(self.levels) > max_cells:
             h *= 1.5  # a coarser grid rather than an unbounded one
         self.h, self.lo = h, lo
