@@ -437,12 +437,13 @@ class PathCore(ArbiterCore):
         dx = pts[sample, 0] - mx[elem]
         dy = pts[sample, 1] - my[elem]
         p = s2[elem] / var * np.exp(-(dx * dx + dy * dy) / (2 * var))
-        out = np.zeros((n_c, mx.size))
+        out = np.zeros(n_c * mx.size)  # (candidates, elements), flat: 1-D ufunc.at is fast
+        flat = (sample // n_j) * mx.size + elem
         if kind == "event":
-            np.maximum.at(out, (sample // n_j, elem), p)
+            np.maximum.at(out, flat, p)
         else:
-            np.add.at(out, (sample // n_j, elem), p * w[j])
-        return out
+            np.add.at(out, flat, p * w[j])
+        return out.reshape(n_c, mx.size)
 
     # -- deciding ----------------------------------------------------------------
 
