@@ -35,7 +35,10 @@ An ``event`` element counts once, at the trajectory's best sample
 (``U_i max_j p_ij``: an obstacle hit, the goal reached); a ``path`` element per
 metre driven (``U_i sum_j p_ij ds_j / S``: a road). A behavior's expected
 utility is the sum over its elements; the candidate's is the weighted mean over
-the valid behaviors (weights renormalized, as at every arbiter).
+the valid behaviors (weights renormalized, as at every arbiter). Event elements
+are evaluated exactly, each sample against the elements hashed near it; a path
+vote's sum over its elements is a field (:class:`UtilityField`), pre-blurred
+once per vote, looked up per sample.
 
 **Choice**: the candidate of maximum expected utility. When an arc wins, the
 curvature between its neighbours is refined (``refine`` more rollouts) and a
