@@ -59,6 +59,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, NoReturn
 
+from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import open_stream, parse_link
 from damn.messages import HeadState
 
@@ -153,7 +154,7 @@ class _LinkLost(Exception):
     """The link reached end of file or failed."""
 
 
-class FlirPtuDriver:
+class FlirPtuDriver(HeadDriverBase):
     """A FLIR / Directed Perception PTU (D46, D48, E-series) as a :class:`HeadDriver`.
 
     See the module docstring for the protocol and the parameters.
@@ -197,11 +198,10 @@ class FlirPtuDriver:
         self.tilt_speed = tilt_speed
         self.halt_on_close = halt_on_close
 
-        self._bridge: Any = None
+        super().__init__()
         self._reader: asyncio.StreamReader | None = None
         self._writer: asyncio.StreamWriter | None = None
         self._buf = bytearray()
-        self._task: asyncio.Task[None] | None = None
         self._resync = False
         self._seen_reply = False
         # device facts read at start-up
@@ -215,8 +215,6 @@ class FlirPtuDriver:
         self._link_fault = ""
         self._silent = False
         self._last_reply = 0.0
-        self._state: HeadState | None = None
-        self._fresh = False
         self._last_meas: tuple[float, float, float] | None = None  # monotonic s, pan, tilt
         # counters
         self.replies = 0
@@ -254,28 +252,17 @@ class FlirPtuDriver:
             *self.resolution,
             *self.limits,
         )
-        self._task = asyncio.create_task(self._run(), name=f"{bridge.name}-flir-ptu")
+        self._start(self._run(), "flir-ptu")
 
     def send(self, pan: float, tilt: float, now_ns: int) -> None:
         """Queue the newest target (rad, damn frame); the poll task writes it."""
         if math.isfinite(pan) and math.isfinite(tilt):
             self._target = (pan, tilt)
 
-    def poll_state(self) -> HeadState | None:
-        """The newest measured state not returned before, or None."""
-        if not self._fresh:
-            return None
-        self._fresh = False
-        return self._state
-
     async def close(self) -> None:
         """Stop the poll task, halt the head (``H``), close the link."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._task
-            self._task = None
-        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        await self._stop()
+        handed_over = self._handed_over
         if self._writer is not None and self.halt_on_close and not handed_over:
             with contextlib.suppress(_Timeout, _LinkLost, OSError):
                 await self._exchange("H", None)
@@ -427,15 +414,16 @@ class FlirPtuDriver:
         return f"device error: {errs[0]}" if errs else ""
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._state = HeadState(
-            stamp_ns=self._bridge.clock.now_ns(),
-            pan=pan,
-            tilt=tilt,
-            pan_rate=pan_rate,
-            tilt_rate=tilt_rate,
-            fault=self._fault(),
+        self._put(
+            HeadState(
+                stamp_ns=self._bridge.clock.now_ns(),
+                pan=pan,
+                tilt=tilt,
+                pan_rate=pan_rate,
+                tilt_rate=tilt_rate,
+                fault=self._fault(),
+            )
         )
-        self._fresh = True
 
     def _publish_fault(self) -> None:
         """A state with the last measured angles (no rates) and the current fault."""

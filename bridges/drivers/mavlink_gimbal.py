@@ -64,6 +64,7 @@ import math
 import time
 from typing import Any, Literal
 
+from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, Link, open_datagram, parse_link
 from damn.messages import HeadState
 
@@ -183,7 +184,7 @@ def attitude_to_head(
 # --------------------------------------------------------------------------- driver
 
 
-class MavlinkGimbalDriver:
+class MavlinkGimbalDriver(HeadDriverBase):
     """A MAVLink gimbal (Gimbal Protocol v2) through its gimbal manager.
 
     Parameters (all keyword): ``link`` (``udp:HOST:PORT``), ``local_port``
@@ -248,12 +249,11 @@ class MavlinkGimbalDriver:
         self.require_control = bool(require_control)
         self.on_close = on_close
 
-        self._bridge: Any = None
+        super().__init__()
         self._dg: Datagram | None = None
         self._dialect: Any = None
         self._tx: Any = None
         self._rx: Any = None
-        self._task: asyncio.Task[None] | None = None
         self._manager: tuple[int, int] | None = None
         self._acks: dict[int, int] = {}
         self._target: tuple[float, float] | None = None  # (pitch, yaw), MAVLink
@@ -263,8 +263,6 @@ class MavlinkGimbalDriver:
         self._measured: tuple[float, float] = (0.0, 0.0)
         self._failure = ""
         self._control_fault = ""
-        self._state: HeadState | None = None
-        self._state_new = False
         self.limits: dict[str, float] = {}
         # counters
         self.replies = 0
@@ -295,7 +293,7 @@ class MavlinkGimbalDriver:
             self._dg = None
             raise
         self._last_att = time.monotonic()
-        self._task = asyncio.create_task(self._run(), name=f"mavlink-gimbal-{bridge.name}")
+        self._start(self._run(), "mavlink-gimbal")
         assert self._manager is not None
         bridge.log.info(
             "MAVLink gimbal manager %d/%d on %s (as %d/%d)",
@@ -348,21 +346,11 @@ class MavlinkGimbalDriver:
         if math.isfinite(pan) and math.isfinite(tilt):
             self._target = setpoint(pan, tilt)
 
-    def poll_state(self) -> HeadState | None:
-        if not self._state_new:
-            return None
-        self._state_new = False
-        return self._state
-
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._task
-            self._task = None
+        await self._stop()
         if self._dg is None:
             return
-        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        handed_over = self._handed_over
         if self._manager is not None and not handed_over:
             with contextlib.suppress(Exception):
                 if self.on_close == "neutral":
@@ -562,15 +550,16 @@ class MavlinkGimbalDriver:
         self._publish(pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._state = HeadState(
-            stamp_ns=int(self._bridge.clock.now_ns()),
-            pan=pan,
-            tilt=tilt,
-            pan_rate=pan_rate,
-            tilt_rate=tilt_rate,
-            fault=self.fault(),
+        self._put(
+            HeadState(
+                stamp_ns=int(self._bridge.clock.now_ns()),
+                pan=pan,
+                tilt=tilt,
+                pan_rate=pan_rate,
+                tilt_rate=tilt_rate,
+                fault=self.fault(),
+            )
         )
-        self._state_new = True
 
     # ------------------------------------------------------------------ the task
 

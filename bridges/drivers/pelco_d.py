@@ -61,6 +61,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal, NoReturn
 
+from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, open_datagram, open_stream, parse_link
 from damn.messages import HeadState
 
@@ -307,7 +308,7 @@ class _Timeout(Exception):
     pass
 
 
-class PelcoDDriver:
+class PelcoDDriver(HeadDriverBase):
     """A Pelco-D head with absolute positioning and position queries, as a :class:`HeadDriver`.
 
     See the module docstring for the protocol and the parameters.
@@ -352,19 +353,16 @@ class PelcoDDriver:
         self.resend_s = resend_s
         self.stop_on_close = stop_on_close
 
-        self._bridge: Any = None
+        super().__init__()
         self._port: _Port | None = None
         self._decoder = FrameDecoder()
         self._items: deque[Frame | Ack] = deque()
-        self._task: asyncio.Task[None] | None = None
         self._target: tuple[float, float] | None = None
         self._written: list[int | None] = [None, None]
         self._written_at = [0.0, 0.0]
         self._silent = False
         self._last_reply = 0.0
         self._link_fault = ""
-        self._state: HeadState | None = None
-        self._fresh = False
         self._last_meas: tuple[float, float, float] | None = None  # monotonic s, pan, tilt
         self.replies = 0
         self.acks = 0
@@ -408,28 +406,17 @@ class PelcoDDriver:
             await self._close_port()
             raise
         bridge.log.info("Pelco-D address %d on %s answers", self.address, self.link)
-        self._task = asyncio.create_task(self._run(), name=f"{bridge.name}-pelco-d")
+        self._start(self._run(), "pelco-d")
 
     def send(self, pan: float, tilt: float, now_ns: int) -> None:
         """Queue the newest target (rad, damn frame); the poll task writes it."""
         if math.isfinite(pan) and math.isfinite(tilt):
             self._target = (pan, tilt)
 
-    def poll_state(self) -> HeadState | None:
-        """The newest measured state not returned before, or None."""
-        if not self._fresh:
-            return None
-        self._fresh = False
-        return self._state
-
     async def close(self) -> None:
         """Stop the poll task, send the stop command (the head holds), close the link."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._task
-            self._task = None
-        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        await self._stop()
+        handed_over = self._handed_over
         if self._port is not None and self.stop_on_close and not handed_over:
             with contextlib.suppress(_LinkLost):
                 self._port.write(encode_stop(self.address))
@@ -554,15 +541,16 @@ class PelcoDDriver:
         return ""
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._state = HeadState(
-            stamp_ns=self._bridge.clock.now_ns(),
-            pan=pan,
-            tilt=tilt,
-            pan_rate=pan_rate,
-            tilt_rate=tilt_rate,
-            fault=self._fault(),
+        self._put(
+            HeadState(
+                stamp_ns=self._bridge.clock.now_ns(),
+                pan=pan,
+                tilt=tilt,
+                pan_rate=pan_rate,
+                tilt_rate=tilt_rate,
+                fault=self._fault(),
+            )
         )
-        self._fresh = True
 
     def _publish_fault(self) -> None:
         if self._last_meas is not None:

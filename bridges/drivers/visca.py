@@ -69,6 +69,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
+from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, Link, open_datagram, open_stream, parse_link
 from damn.messages import HeadState
 
@@ -436,7 +437,7 @@ class _IpChannel(_Channel):
 # --------------------------------------------------------------------------- driver
 
 
-class ViscaDriver:
+class ViscaDriver(HeadDriverBase):
     """A VISCA pan-tilt head (absolute positioning), over serial or VISCA over IP.
 
     Parameters (all keyword): ``link`` (a serial path, ``tcp:HOST:PORT`` for
@@ -515,9 +516,8 @@ class ViscaDriver:
         self.on_close = on_close
         self.local_port = local_port
 
-        self._bridge: Any = None
+        super().__init__()
         self._chan: _Channel | None = None
-        self._task: asyncio.Task[None] | None = None
         self._wake = asyncio.Event()
         self._target: tuple[int, int] | None = None  # counts, newest from send()
         self._acked: tuple[int, int] | None = None  # the last target the head acknowledged
@@ -526,8 +526,6 @@ class ViscaDriver:
         self._cmd_fault = ""
         self._inq_fault = ""
         self._measured: tuple[int, float, float] | None = None  # stamp_ns, pan, tilt
-        self._state: HeadState | None = None
-        self._state_new = False
         # counters
         self.replies = 0
         self.malformed = 0
@@ -562,7 +560,7 @@ class ViscaDriver:
             self._chan = None
             raise
         self._wake = asyncio.Event()
-        self._task = asyncio.create_task(self._run(), name=f"visca-{bridge.name}")
+        self._start(self._run(), "visca")
         bridge.log.info("VISCA head %d on %s", self.address, self.link)
 
     async def _first_position(self, deadline: float) -> str:
@@ -589,21 +587,11 @@ class ViscaDriver:
         )
         self._wake.set()
 
-    def poll_state(self) -> HeadState | None:
-        if not self._state_new:
-            return None
-        self._state_new = False
-        return self._state
-
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._task
-            self._task = None
+        await self._stop()
         if self._chan is None:
             return
-        handed_over = bool(getattr(self._bridge, "handed_over", False))
+        handed_over = self._handed_over
         if self.on_close == "home" and not handed_over:
             with contextlib.suppress(Exception):
                 if await self._chan.request(encode_home(self.address), inquiry=False):
@@ -685,10 +673,11 @@ class ViscaDriver:
         self._publish(now_ns, pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, now_ns: int, pan: float, tilt: float, pr: float, tr: float) -> None:
-        self._state = HeadState(
-            stamp_ns=now_ns, pan=pan, tilt=tilt, pan_rate=pr, tilt_rate=tr, fault=self.fault()
+        self._put(
+            HeadState(
+                stamp_ns=now_ns, pan=pan, tilt=tilt, pan_rate=pr, tilt_rate=tr, fault=self.fault()
+            )
         )
-        self._state_new = True
 
     async def _write_target(self, target: tuple[int, int]) -> None:
         assert self._chan is not None
