@@ -12,12 +12,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import math
 import subprocess
 import sys
-import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import pytest
@@ -34,10 +32,8 @@ from bridges.emulators.flir_ptu import FlirPtuEmulator
 from hypothesis import given
 from hypothesis import strategies as st
 
-from damn.clock import SystemClock
-from damn.messages import HeadState
-
 from .conftest import free_port
+from .heads import FakeBridge, States, until
 
 ROOT = Path(__file__).resolve().parent.parent
 PAN_RES = 92.5714  # arc-seconds per count (the emulator's default, a D46's 1/14 step)
@@ -46,43 +42,6 @@ BANNER = [
     "Pan-Tilt Controller v3.0.4, (C)1993-2006 FLIR",
     "independent (default) speed control mode",
 ]
-
-
-class FakeBridge:
-    """What a driver uses of its bridge: a name, a logger and a clock."""
-
-    name = "head"
-    log = logging.getLogger("test.flir_ptu")
-    clock = SystemClock()
-    handed_over = False
-
-
-async def until(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
-    """Wait until ``cond()`` holds (polled), failing after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.01)
-
-
-class States:
-    """Collects every state the driver reports (each poll drains it)."""
-
-    def __init__(self, drv: FlirPtuDriver) -> None:
-        self.drv = drv
-        self.seen: list[HeadState] = []
-
-    def any(self, pred: Callable[[HeadState], bool]) -> bool:
-        s = self.drv.poll_state()
-        if s is not None:
-            self.seen.append(s)
-            return pred(s)
-        return False
-
-    @property
-    def last(self) -> HeadState:
-        return self.seen[-1]
 
 
 @pytest.fixture
@@ -95,7 +54,7 @@ def emu() -> Iterator[FlirPtuEmulator]:
 async def opened(link: str, **params: object) -> AsyncIterator[FlirPtuDriver]:
     params.setdefault("timeout_s", 0.5)
     drv = FlirPtuDriver(link=link, **params)  # type: ignore[arg-type]
-    await drv.open(FakeBridge())
+    await drv.open(FakeBridge("test.flir_ptu"))
     try:
         yield drv
     finally:
@@ -328,7 +287,7 @@ async def test_open_fails_when_the_device_never_answers(emu: FlirPtuEmulator) ->
     emu.mute = True
     drv = FlirPtuDriver(link=emu.pty_path, timeout_s=0.2)
     with pytest.raises(ConnectionError, match="no reply to ED"):
-        await drv.open(FakeBridge())
+        await drv.open(FakeBridge("test.flir_ptu"))
     assert drv.info()["timeouts"] == 1
     await drv.close()  # safe after a failed open
     assert emu.commands == []
@@ -338,7 +297,7 @@ async def test_open_fails_when_the_device_never_answers(emu: FlirPtuEmulator) ->
 async def test_open_fails_when_nothing_listens() -> None:
     drv = FlirPtuDriver(link=f"tcp:127.0.0.1:{free_port()}", timeout_s=0.2)
     with pytest.raises(ConnectionError, match="cannot open"):
-        await drv.open(FakeBridge())
+        await drv.open(FakeBridge("test.flir_ptu"))
     await drv.close()
 
 

@@ -3,14 +3,10 @@ gimbal-manager emulator on UDP loopback, including the device's faults."""
 
 from __future__ import annotations
 
-import asyncio
-import logging
 import math
 import socket
 import struct
-import time
 from collections.abc import AsyncIterator, Callable, Iterator
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -30,6 +26,8 @@ from bridges.emulators.mavlink_gimbal import MavlinkGimbalEmulator
 
 from damn.messages import HeadState
 from damn.pantilt import HeadDriver
+
+from .heads import FakeBridge, States, until
 
 common = pytest.importorskip("pymavlink.dialects.v20.common")
 
@@ -144,46 +142,22 @@ def test_driver_is_a_head_driver() -> None:
 # --------------------------------------------------------------------------- rigs
 
 
-class Clock:
-    def now_ns(self) -> int:
-        return time.monotonic_ns()
-
-
 def fake_bridge(**extra: Any) -> Any:
-    return SimpleNamespace(
-        name="head", log=logging.getLogger("test.gimbal"), clock=Clock(), **extra
-    )
-
-
-async def wait_until(cond: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
+    return FakeBridge("test.gimbal", **extra)
 
 
 class Rig:
-    def __init__(self, emu: MavlinkGimbalEmulator, driver: MavlinkGimbalDriver) -> None:
+    def __init__(self, emu: Any, driver: Any) -> None:
         self.emu = emu
         self.driver = driver
-        self.states: list[HeadState] = []
+        self.log = States(driver)
+        self.states = self.log.seen
 
     def poll(self) -> HeadState | None:
-        s = self.driver.poll_state()
-        if s is not None:
-            self.states.append(s)
-        return s
+        return self.log.poll()
 
     async def state_where(self, cond: Callable[[HeadState], bool], what: str) -> HeadState:
-        def check() -> HeadState | None:
-            s = self.poll()
-            return s if s is not None and cond(s) else None
-
-        result: HeadState = await wait_until(check, what)
-        return result
+        return await self.log.where(cond, what)
 
 
 @pytest.fixture
@@ -256,7 +230,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
     await other.open(fake_bridge())
     try:
         assert other.info()["in_control"] == 1
-        await wait_until(lambda: emu.primary == (255, 192), "control moved to 255/192")
+        await until(lambda: emu.primary == (255, 192), "control moved to 255/192")
         s = await rig.state_where(lambda s: "255/192" in s.fault, "the control fault")
         assert s.fault == "primary control held by 255/192"
         other.send(-0.3, 0.0, 0)
@@ -285,7 +259,7 @@ async def test_garbage_is_counted_and_never_changes_the_setpoint(rig: Rig) -> No
     bad_crc[-1] ^= 0xFF
     emu.garbage = b"\x00garbage\xfd\x09\x00\x00"
     emu.send_garbage(bytes(bad_crc))
-    await wait_until(lambda: int(d.info()["malformed"]) >= 5, "malformed counted")
+    await until(lambda: int(d.info()["malformed"]) >= 5, "malformed counted")
     emu.garbage = None
     s = await rig.state_where(lambda s: True, "a state")
     assert abs(s.pan + 0.1) < 1e-3 and s.fault == ""
@@ -299,7 +273,7 @@ async def test_nan_attitude_is_counted_not_published(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "a good state")
     emu.nan_attitude = True
     before = int(d.info()["malformed"])
-    await wait_until(lambda: int(d.info()["malformed"]) >= before + 3, "NaN attitudes counted")
+    await until(lambda: int(d.info()["malformed"]) >= before + 3, "NaN attitudes counted")
     s = await rig.state_where(lambda s: s.fault.startswith("no valid attitude"), "the fault")
     assert (s.pan, s.tilt) == (0.0, 0.0)  # the last valid measurement
     for st in rig.states:
@@ -314,7 +288,7 @@ async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "a good state")
     emu.mute = True
     await rig.state_where(lambda s: s.fault.startswith("no valid attitude for"), "the fault")
-    await wait_until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
+    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
     assert d.info()["fault"] != ""
     assert emu.setpoints == []  # silence never makes it stream
     emu.mute = False
@@ -371,11 +345,11 @@ async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> No
     d = make_driver(emulator, on_close="neutral")
     await d.open(fake_bridge())
     d.send(0.3, 0.0, 0)
-    await wait_until(lambda: emulator.attitude[1] < -0.29, "the target")
+    await until(lambda: emulator.attitude[1] < -0.29, "the target")
     await d.close()
     assert emulator.setpoints[-1].flags == FLAG_NEUTRAL
     assert emulator.primary == (0, 0)
-    await wait_until(lambda: emulator.attitude == (0.0, 0.0), "neutral")
+    await until(lambda: emulator.attitude == (0.0, 0.0), "neutral")
 
     # handed over: a replacement with the same ids drives; this one neither parks nor releases
     bridge = fake_bridge(handed_over=False)

@@ -9,12 +9,9 @@ clockwise. Tests wait on conditions with a deadline, never on a fixed sleep.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
-import logging
 import math
-import time
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Iterator
 
 import pytest
 from bridges.drivers.pelco_d import (
@@ -39,49 +36,10 @@ from bridges.emulators.pelco_d import PelcoDEmulator
 from hypothesis import given
 from hypothesis import strategies as st
 
-from damn.clock import SystemClock
-from damn.messages import HeadState
-
 from .conftest import free_port
+from .heads import FakeBridge, States, until
 
 PAN_REPLY_90 = bytes.fromhex("FF 01 00 59 23 28 A5")  # 01+00+59+23+28 = 0xA5
-
-
-class FakeBridge:
-    """What a driver uses of its bridge: a name, a logger and a clock."""
-
-    name = "head"
-    log = logging.getLogger("test.pelco_d")
-    clock = SystemClock()
-    handed_over = False
-
-
-async def until(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
-    """Wait until ``cond()`` holds (polled), failing after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.01)
-
-
-class States:
-    """Collects every state the driver reports (each poll drains it)."""
-
-    def __init__(self, drv: PelcoDDriver) -> None:
-        self.drv = drv
-        self.seen: list[HeadState] = []
-
-    def any(self, pred: Callable[[HeadState], bool]) -> bool:
-        s = self.drv.poll_state()
-        if s is not None:
-            self.seen.append(s)
-            return pred(s)
-        return False
-
-    @property
-    def last(self) -> HeadState:
-        return self.seen[-1]
 
 
 @pytest.fixture
@@ -95,7 +53,7 @@ async def opened(link: str, **params: object) -> AsyncIterator[PelcoDDriver]:
     params.setdefault("timeout_s", 0.5)
     params.setdefault("resend_s", None)
     drv = PelcoDDriver(link=link, **params)  # type: ignore[arg-type]
-    await drv.open(FakeBridge())
+    await drv.open(FakeBridge("test.pelco_d"))
     try:
         yield drv
     finally:
@@ -374,7 +332,7 @@ async def test_open_fails_when_the_head_never_answers(why: str) -> None:
         emu.mute = why == "mute"
         drv = PelcoDDriver(link=emu.pty_path, address=1, timeout_s=0.2)
         with pytest.raises(ConnectionError, match="no position reply"):
-            await drv.open(FakeBridge())
+            await drv.open(FakeBridge("test.pelco_d"))
         assert drv.info()["timeouts"] == 1
         await drv.close()  # safe after a failed open
         assert emu.commands == []
@@ -384,7 +342,7 @@ async def test_open_fails_when_the_head_never_answers(why: str) -> None:
 async def test_open_fails_on_a_missing_device() -> None:
     drv = PelcoDDriver(link="/dev/does-not-exist-pelco", timeout_s=0.2)
     with pytest.raises(ConnectionError, match="does-not-exist-pelco"):
-        await drv.open(FakeBridge())
+        await drv.open(FakeBridge("test.pelco_d"))
     await drv.close()
 
 
@@ -392,5 +350,5 @@ async def test_open_fails_on_a_missing_device() -> None:
 async def test_udp_link_to_nobody_times_out() -> None:
     drv = PelcoDDriver(link=f"udp:127.0.0.1:{free_port()}", timeout_s=0.2)
     with pytest.raises(ConnectionError, match=r"no position reply|cannot open"):
-        await drv.open(FakeBridge())
+        await drv.open(FakeBridge("test.pelco_d"))
     await drv.close()

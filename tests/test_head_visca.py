@@ -3,13 +3,9 @@ real pty and on UDP loopback (VISCA over IP), including the device's faults."""
 
 from __future__ import annotations
 
-import asyncio
-import logging
 import math
 import socket
-import time
 from collections.abc import AsyncIterator, Callable, Iterator
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -33,6 +29,8 @@ from bridges.emulators.visca import ViscaEmulator
 
 from damn.messages import HeadState
 from damn.pantilt import HeadDriver
+
+from .heads import FakeBridge, States, until
 
 H = bytes.fromhex
 
@@ -194,44 +192,22 @@ def test_driver_is_a_head_driver() -> None:
 # --------------------------------------------------------------------------- rigs
 
 
-class Clock:
-    def now_ns(self) -> int:
-        return time.monotonic_ns()
-
-
-def fake_bridge() -> Any:
-    return SimpleNamespace(name="head", log=logging.getLogger("test.visca"), clock=Clock())
-
-
-async def wait_until(cond: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
+def fake_bridge(**extra: Any) -> Any:
+    return FakeBridge("test.visca", **extra)
 
 
 class Rig:
-    def __init__(self, emu: ViscaEmulator, driver: ViscaDriver) -> None:
+    def __init__(self, emu: Any, driver: Any) -> None:
         self.emu = emu
         self.driver = driver
-        self.states: list[HeadState] = []
+        self.log = States(driver)
+        self.states = self.log.seen
 
     def poll(self) -> HeadState | None:
-        s = self.driver.poll_state()
-        if s is not None:
-            self.states.append(s)
-        return s
+        return self.log.poll()
 
     async def state_where(self, cond: Callable[[HeadState], bool], what: str) -> HeadState:
-        def check() -> HeadState | None:
-            s = self.poll()
-            return s if s is not None and cond(s) else None
-
-        result: HeadState = await wait_until(check, what)
-        return result
+        return await self.log.where(cond, what)
 
 
 @pytest.fixture(params=["pty", "udp"])
@@ -260,7 +236,7 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
     first = rig.poll()
     assert first is not None and first.fault == ""  # the start-up inquiry's answer
-    await wait_until(lambda: emu.inquiries >= 5, "a few inquiries")
+    await until(lambda: emu.inquiries >= 5, "a few inquiries")
     assert emu.commands == []  # nothing moves before the bridge asks
     if emu.transport == "udp":
         assert emu.resets == 1
@@ -270,7 +246,7 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
     # the device gets one command: left is negative Sony pan, down negative Sony tilt
     p_counts = round(-20.0 * EVI_D70_PAN_COUNTS_PER_DEG)
     t_counts = round(-10.0 * EVI_D70_TILT_COUNTS_PER_DEG)
-    await wait_until(lambda: emu.position == (p_counts, t_counts), "the head at the target")
+    await until(lambda: emu.position == (p_counts, t_counts), "the head at the target")
     s = await rig.state_where(
         lambda s: abs(s.pan - pan) < 0.001 and abs(s.tilt - tilt) < 0.001, "the target"
     )
@@ -318,7 +294,7 @@ async def test_garbage_is_counted_and_never_moves_the_head(rig: Rig) -> None:
     emu.garbage = H("12 34 FF 56")
     emu.send_garbage(H("90 50 07 0F 0F 0F 00 00 FF"))  # a wrong-length "position"
     emu.send_garbage(H("90 50 01 02 03 04 05 06 07 08 09 FF"))
-    await wait_until(lambda: int(d.info()["malformed"]) >= 10, "malformed replies counted")
+    await until(lambda: int(d.info()["malformed"]) >= 10, "malformed replies counted")
     s = await rig.state_where(lambda s: True, "a state")
     assert abs(s.pan - math.radians(5.0)) < 0.005 and s.fault == ""
     emu.garbage = None
@@ -332,7 +308,7 @@ async def test_wrong_length_replies_are_counted_not_published(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "a good state")
     emu.wrong_length = True
     before = d.info()["malformed"]
-    await wait_until(lambda: int(d.info()["malformed"]) >= int(before) + 3, "malformed counted")
+    await until(lambda: int(d.info()["malformed"]) >= int(before) + 3, "malformed counted")
     s = await rig.state_where(lambda s: s.fault.startswith("no valid reply"), "the fault")
     assert s.pan == 0.0 and s.tilt == 0.0  # the last good measurement, not the garbage
     assert int(d.info()["timeouts"]) >= 1
@@ -349,7 +325,7 @@ async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
     emu.mute = True
     s = await rig.state_where(lambda s: s.fault.startswith("no valid reply for"), "the fault")
     assert abs(s.pan - 0.1) < 0.005  # the last measured angle, held
-    await wait_until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
+    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
     assert d.info()["fault"] != ""
     assert len(emu.commands) == 1  # the target was acknowledged: never written again
     emu.mute = False
@@ -413,12 +389,12 @@ async def test_close_holds_by_default_and_homes_when_asked(emulator: ViscaEmulat
     d = ViscaDriver(link=emulator.link, rate_hz=50.0)
     await d.open(fake_bridge())
     d.send(0.1, 0.05, 0)
-    await wait_until(lambda: emulator.position != (0, 0) and len(emulator.commands) == 1, "move")
+    await until(lambda: emulator.position != (0, 0) and len(emulator.commands) == 1, "move")
     await d.close()
     assert emulator.homes == 0
     d = ViscaDriver(link=emulator.link, rate_hz=50.0, on_close="home")
     await d.open(fake_bridge())
     await d.close()
     assert emulator.homes == 1
-    await wait_until(lambda: emulator.position == (0, 0), "home")
+    await until(lambda: emulator.position == (0, 0), "home")
     assert len(emulator.commands) == 1

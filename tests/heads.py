@@ -1,0 +1,69 @@
+"""What the pan-tilt driver tests share: a stand-in bridge, a condition wait, a state log."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from damn.clock import SystemClock
+from damn.messages import HeadState
+from damn.pantilt import HeadDriver
+
+
+class FakeBridge:
+    """What a driver uses of its bridge: a name, a logger, a clock, the hand-over flag."""
+
+    def __init__(self, log: str = "test.head", **extra: Any) -> None:
+        self.name = "head"
+        self.log = logging.getLogger(log)
+        self.clock = SystemClock()
+        self.handed_over = False
+        self.__dict__.update(extra)
+
+
+async def until(cond: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:
+    """Poll ``cond()`` until it is truthy and return its value; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = cond()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.01)
+
+
+class States:
+    """Every state a driver reported (each poll drains it)."""
+
+    def __init__(self, drv: HeadDriver) -> None:
+        self.drv = drv
+        self.seen: list[HeadState] = []
+
+    def poll(self) -> HeadState | None:
+        s = self.drv.poll_state()
+        if s is not None:
+            self.seen.append(s)
+        return s
+
+    def any(self, pred: Callable[[HeadState], bool]) -> bool:
+        """Whether the next new state satisfies ``pred`` (False when there is none)."""
+        s = self.poll()
+        return s is not None and pred(s)
+
+    async def where(self, pred: Callable[[HeadState], bool], what: str) -> HeadState:
+        """Wait for a new state satisfying ``pred``."""
+
+        def check() -> HeadState | None:
+            s = self.poll()
+            return s if s is not None and pred(s) else None
+
+        found: HeadState = await until(check, what)
+        return found
+
+    @property
+    def last(self) -> HeadState:
+        return self.seen[-1]
