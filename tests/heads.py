@@ -67,3 +67,24 @@ class States:
     @property
     def last(self) -> HeadState:
         return self.seen[-1]
+
+
+def fake_bridge(log: str = "test.head", **extra: Any) -> Any:
+    """A :class:`FakeBridge` (the name the VISCA and MAVLink tests use)."""
+    return FakeBridge(log, **extra)
+
+
+class Rig:
+    """An emulator, the driver talking to it, and the states the driver reported."""
+
+    def __init__(self, emu: Any, driver: Any) -> None:
+        self.emu = emu
+        self.driver = driver
+        self.log = States(driver)
+        self.states = self.log.seen
+
+    def poll(self) -> HeadState | None:
+        return self.log.poll()
+
+    async def state_where(self, cond: Callable[[HeadState], bool], what: str) -> HeadState:
+        return await self.log.where(cond, what)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
-from collections.abc import AsyncIterator, Callable, Iterator
+from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
@@ -24,10 +24,9 @@ from bridges.drivers.mavlink_gimbal import (
 )
 from bridges.emulators.mavlink_gimbal import MavlinkGimbalEmulator
 
-from damn.messages import HeadState
 from damn.pantilt import HeadDriver
 
-from .heads import FakeBridge, States, until
+from .heads import Rig, fake_bridge, until
 
 common = pytest.importorskip("pymavlink.dialects.v20.common")
 
@@ -142,24 +141,6 @@ def test_driver_is_a_head_driver() -> None:
 # --------------------------------------------------------------------------- rigs
 
 
-def fake_bridge(**extra: Any) -> Any:
-    return FakeBridge("test.gimbal", **extra)
-
-
-class Rig:
-    def __init__(self, emu: Any, driver: Any) -> None:
-        self.emu = emu
-        self.driver = driver
-        self.log = States(driver)
-        self.states = self.log.seen
-
-    def poll(self) -> HeadState | None:
-        return self.log.poll()
-
-    async def state_where(self, cond: Callable[[HeadState], bool], what: str) -> HeadState:
-        return await self.log.where(cond, what)
-
-
 @pytest.fixture
 def emulator() -> Iterator[MavlinkGimbalEmulator]:
     with MavlinkGimbalEmulator(max_rate=2.0, attitude_hz=20.0) as emu:
@@ -174,7 +155,7 @@ def make_driver(emu: MavlinkGimbalEmulator, **kw: Any) -> MavlinkGimbalDriver:
 @pytest.fixture
 async def rig(emulator: MavlinkGimbalEmulator) -> AsyncIterator[Rig]:
     driver = make_driver(emulator)
-    await driver.open(fake_bridge())
+    await driver.open(fake_bridge("test.gimbal"))
     try:
         yield Rig(emulator, driver)
     finally:
@@ -227,7 +208,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
     await rig.state_where(lambda s: abs(s.pan - 0.2) < 1e-3, "our target")
     other = make_driver(emu, source_component=192, require_control=False)
     # another client takes primary control: what we stream is then ignored
-    await other.open(fake_bridge())
+    await other.open(fake_bridge("test.gimbal"))
     try:
         assert other.info()["in_control"] == 1
         await until(lambda: emu.primary == (255, 192), "control moved to 255/192")
@@ -309,7 +290,7 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
     emulator.mute = True
     d = make_driver(emulator, timeout_s=0.3)
     with pytest.raises(ConnectionError, match="no gimbal manager heartbeat"):
-        await d.open(fake_bridge())
+        await d.open(fake_bridge("test.gimbal"))
     await d.close()  # safe after a failed open
     await make_driver(emulator).close()  # and without one
     assert emulator.setpoints == [] and emulator.commands == []
@@ -317,7 +298,7 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
         s.bind(("127.0.0.1", 0))
         d = MavlinkGimbalDriver(link=f"udp:127.0.0.1:{s.getsockname()[1]}", timeout_s=0.3)
         with pytest.raises(ConnectionError):
-            await d.open(fake_bridge())
+            await d.open(fake_bridge("test.gimbal"))
         await d.close()
 
 
@@ -326,11 +307,11 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
     emulator.deny_control = True
     d = make_driver(emulator)
     with pytest.raises(ConnectionError, match="denied"):
-        await d.open(fake_bridge())
+        await d.open(fake_bridge("test.gimbal"))
     assert d.info()["errors"] == 1
     await d.close()
     d = make_driver(emulator, require_control=False)
-    await d.open(fake_bridge())
+    await d.open(fake_bridge("test.gimbal"))
     try:
         assert d.info()["in_control"] == 0 and d.info()["errors"] == 1
         assert emulator.primary == (0, 0)
@@ -343,7 +324,7 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
 @pytest.mark.timeout(30)
 async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> None:
     d = make_driver(emulator, on_close="neutral")
-    await d.open(fake_bridge())
+    await d.open(fake_bridge("test.gimbal"))
     d.send(0.3, 0.0, 0)
     await until(lambda: emulator.attitude[1] < -0.29, "the target")
     await d.close()
@@ -352,7 +333,7 @@ async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> No
     await until(lambda: emulator.attitude == (0.0, 0.0), "neutral")
 
     # handed over: a replacement with the same ids drives; this one neither parks nor releases
-    bridge = fake_bridge(handed_over=False)
+    bridge = fake_bridge("test.gimbal", handed_over=False)
     d = make_driver(emulator, on_close="neutral")
     await d.open(bridge)
     n = len(emulator.setpoints)

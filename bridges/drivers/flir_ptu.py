@@ -61,7 +61,6 @@ from typing import Any, NoReturn
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import open_stream, parse_link
-from damn.messages import HeadState
 
 DELIMITER = b" "
 """Ends every command this driver writes (the device also accepts CR)."""
@@ -414,16 +413,7 @@ class FlirPtuDriver(HeadDriverBase):
         return f"device error: {errs[0]}" if errs else ""
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._put(
-            HeadState(
-                stamp_ns=self._bridge.clock.now_ns(),
-                pan=pan,
-                tilt=tilt,
-                pan_rate=pan_rate,
-                tilt_rate=tilt_rate,
-                fault=self._fault(),
-            )
-        )
+        self._report(pan, tilt, pan_rate, tilt_rate, self._fault())
 
     def _publish_fault(self) -> None:
         """A state with the last measured angles (no rates) and the current fault."""

@@ -50,6 +50,28 @@ class HeadDriverBase:
         self._state = state
         self._fresh = True
 
+    def _report(
+        self,
+        pan: float,
+        tilt: float,
+        pan_rate: float,
+        tilt_rate: float,
+        fault: str,
+        stamp_ns: int | None = None,
+    ) -> None:
+        """A new measured state from its values (stamped now on the bridge's clock)."""
+        now = int(self._bridge.clock.now_ns()) if stamp_ns is None else stamp_ns
+        self._put(
+            HeadState(
+                stamp_ns=now,
+                pan=pan,
+                tilt=tilt,
+                pan_rate=pan_rate,
+                tilt_rate=tilt_rate,
+                fault=fault,
+            )
+        )
+
     def poll_state(self) -> HeadState | None:
         """The newest measured state not returned before, or None."""
         if not self._fresh:

@@ -66,7 +66,6 @@ from typing import Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, Link, open_datagram, parse_link
-from damn.messages import HeadState
 
 log = logging.getLogger("damn.bridge.mavlink_gimbal")
 
@@ -550,16 +549,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self._publish(pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._put(
-            HeadState(
-                stamp_ns=int(self._bridge.clock.now_ns()),
-                pan=pan,
-                tilt=tilt,
-                pan_rate=pan_rate,
-                tilt_rate=tilt_rate,
-                fault=self.fault(),
-            )
-        )
+        self._report(pan, tilt, pan_rate, tilt_rate, self.fault())
 
     # ------------------------------------------------------------------ the task
 

@@ -63,7 +63,6 @@ from typing import Any, Literal, NoReturn
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, open_datagram, open_stream, parse_link
-from damn.messages import HeadState
 
 SYNC = 0xFF
 SET_PAN = 0x4B
@@ -541,16 +540,7 @@ class PelcoDDriver(HeadDriverBase):
         return ""
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._put(
-            HeadState(
-                stamp_ns=self._bridge.clock.now_ns(),
-                pan=pan,
-                tilt=tilt,
-                pan_rate=pan_rate,
-                tilt_rate=tilt_rate,
-                fault=self._fault(),
-            )
-        )
+        self._report(pan, tilt, pan_rate, tilt_rate, self._fault())
 
     def _publish_fault(self) -> None:
         if self._last_meas is not None:

@@ -71,7 +71,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import Datagram, Link, open_datagram, open_stream, parse_link
-from damn.messages import HeadState
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -673,11 +672,7 @@ class ViscaDriver(HeadDriverBase):
         self._publish(now_ns, pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, now_ns: int, pan: float, tilt: float, pr: float, tr: float) -> None:
-        self._put(
-            HeadState(
-                stamp_ns=now_ns, pan=pan, tilt=tilt, pan_rate=pr, tilt_rate=tr, fault=self.fault()
-            )
-        )
+        self._report(pan, tilt, pr, tr, self.fault(), stamp_ns=now_ns)
 
     async def _write_target(self, target: tuple[int, int]) -> None:
         assert self._chan is not None
