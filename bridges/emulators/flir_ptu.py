@@ -39,9 +39,9 @@ import select
 import socket
 import threading
 import time
-import tty
 from collections.abc import Sequence
-from types import TracebackType
+
+from bridges.emulators.base import Emulator, open_pty
 
 GARBAGE = b"\x8f\xfe#%\x00&\xa0 ~\r\n"
 """What a garbled reply is replaced by."""
@@ -67,7 +67,7 @@ class _Conn:
             pass  # nobody reading: a real device's output is lost too
 
 
-class FlirPtuEmulator:
+class FlirPtuEmulator(Emulator):
     """One emulated PTU on a pty and (optionally) TCP 127.0.0.1.
 
     ``tcp_port``: None (no TCP), 0 (a free port) or a port number. Resolutions
@@ -111,22 +111,19 @@ class FlirPtuEmulator:
         self._commands: list[str] = []
         self._received: list[str] = []
         self._requested_tcp = tcp_port
+        super().__init__()
         self._master = -1
         self._slave = -1
         self._listener: socket.socket | None = None
         self._conns: list[_Conn] = []
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._wake_r = -1
-        self._wake_w = -1
 
     # ------------------------------------------------------------------ life cycle
 
-    def start(self) -> FlirPtuEmulator:
-        """Open the pty (and the TCP listener) and start serving."""
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
+    thread_name = "flir-ptu-emulator"
+
+    def _open(self) -> None:
+        """Open the pty (and the TCP listener)."""
+        self._master, self._slave = open_pty()
         self._conns.append(_Conn(self._master))
         if self._requested_tcp is not None:
             ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -135,21 +132,9 @@ class FlirPtuEmulator:
             ls.listen(4)
             ls.setblocking(False)
             self._listener = ls
-        self._wake_r, self._wake_w = os.pipe()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="flir-ptu-emulator", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop serving and close the pty, sockets and thread."""
-        self._stop.set()
-        if self._wake_w >= 0:
-            with contextlib.suppress(OSError):
-                os.write(self._wake_w, b"x")
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
+    def _close(self) -> None:
+        """Close the pty and the sockets."""
         for c in self._conns:
             if c.sock is not None:
                 c.sock.close()
@@ -157,22 +142,11 @@ class FlirPtuEmulator:
         if self._listener is not None:
             self._listener.close()
             self._listener = None
-        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+        for fd in (self._master, self._slave):
             if fd >= 0:
                 with contextlib.suppress(OSError):
                     os.close(fd)
-        self._master = self._slave = self._wake_r = self._wake_w = -1
-
-    def __enter__(self) -> FlirPtuEmulator:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
+        self._master = self._slave = -1
 
     # ------------------------------------------------------------------ for tests
 

@@ -47,6 +47,8 @@ import threading
 import time
 from typing import Any, NamedTuple
 
+from bridges.emulators.base import Emulator
+
 MAV_TYPE_GROUND_ROVER = 10
 MAV_TYPE_GIMBAL = 26
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -79,7 +81,7 @@ class Setpoint(NamedTuple):
     accepted: bool
 
 
-class MavlinkGimbalEmulator:
+class MavlinkGimbalEmulator(Emulator):
     """Gimbal manager + device on UDP ``host:udp_port`` (0: a free port); see the module doc.
 
     Use ``with MavlinkGimbalEmulator() as emu:`` and give the driver
@@ -126,13 +128,14 @@ class MavlinkGimbalEmulator:
         self._dev: Any = None
         self._rx: Any = None
         self._dialect: Any = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        super().__init__()
         self._t0 = time.monotonic()
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> MavlinkGimbalEmulator:
+    thread_name = "gimbal-emulator"
+
+    def _open(self) -> None:
         from pymavlink.dialects.v20 import common  # type: ignore[import-untyped, unused-ignore]
 
         self._dialect = common
@@ -141,26 +144,12 @@ class MavlinkGimbalEmulator:
         self._rx = self._parser()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((self.host, self._udp_port))
-        self._stop.clear()
         self._t0 = time.monotonic()
-        self._thread = threading.Thread(target=self._loop, name="gimbal-emulator", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
+    def _close(self) -> None:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> MavlinkGimbalEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # ------------------------------------------------------------------ observation
 
@@ -227,7 +216,7 @@ class MavlinkGimbalEmulator:
     def _boot_ms(self) -> int:
         return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
-    def _loop(self) -> None:
+    def _serve(self) -> None:
         assert self._sock is not None
         next_hb = next_att = next_status = last = time.monotonic()
         while not self._stop.is_set():

@@ -38,9 +38,9 @@ import select
 import socket
 import threading
 import time
-import tty
 from collections.abc import Callable, Sequence
-from types import TracebackType
+
+from bridges.emulators.base import Emulator, open_pty
 
 GARBAGE = bytes((0x00, 0x13, 0x59, 0x7E, 0xFE, 0x42, 0x01, 0x00, 0x5B))
 """What a garbled answer is replaced by (no 0xFF in it)."""
@@ -51,7 +51,7 @@ def _sum(body: bytes | bytearray) -> int:
     return sum(body) % 256
 
 
-class PelcoDEmulator:
+class PelcoDEmulator(Emulator):
     """One emulated Pelco-D head on a pty and (optionally) UDP 127.0.0.1.
 
     ``udp_port``: None (no UDP), 0 (a free port) or a port number. Start with
@@ -90,62 +90,36 @@ class PelcoDEmulator:
         self._commands: list[tuple[str, int]] = []
         self._frames: list[bytes] = []
         self._requested_udp = udp_port
+        super().__init__()
         self._master = -1
         self._slave = -1
         self._udp: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         self._inbuf = bytearray()
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._wake_r = -1
-        self._wake_w = -1
 
     # ------------------------------------------------------------------ life cycle
 
-    def start(self) -> PelcoDEmulator:
-        """Open the pty (and the UDP socket) and start serving."""
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
+    thread_name = "pelco-d-emulator"
+
+    def _open(self) -> None:
+        """Open the pty (and the UDP socket)."""
+        self._master, self._slave = open_pty()
         if self._requested_udp is not None:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", self._requested_udp))
             s.setblocking(False)
             self._udp = s
-        self._wake_r, self._wake_w = os.pipe()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, name="pelco-d-emulator", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        """Stop serving and close the pty, socket and thread."""
-        self._stop.set()
-        if self._wake_w >= 0:
-            with contextlib.suppress(OSError):
-                os.write(self._wake_w, b"x")
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
+    def _close(self) -> None:
+        """Close the pty and the socket."""
         if self._udp is not None:
             self._udp.close()
             self._udp = None
-        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+        for fd in (self._master, self._slave):
             if fd >= 0:
                 with contextlib.suppress(OSError):
                     os.close(fd)
-        self._master = self._slave = self._wake_r = self._wake_w = -1
-
-    def __enter__(self) -> PelcoDEmulator:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
+        self._master = self._slave = -1
 
     # ------------------------------------------------------------------ for tests
 

@@ -48,6 +48,8 @@ import time
 import tty
 from typing import Literal
 
+from bridges.emulators.base import Emulator
+
 MAX_SPEED_PAN = 0x18
 MAX_SPEED_TILT = 0x17
 PAN_LIMIT = 0x08DB
@@ -67,7 +69,7 @@ def _signed(data: bytes) -> int:
     return u - 0x10000 if u & 0x8000 else u
 
 
-class ViscaEmulator:
+class ViscaEmulator(Emulator):
     """A VISCA head served on a pty (``transport="pty"``) or UDP 127.0.0.1 (``"udp"``).
 
     ``ViscaEmulator("pty")`` / ``ViscaEmulator("udp", udp_port=0)`` (0: a free
@@ -116,14 +118,15 @@ class ViscaEmulator:
         self._slave: int | None = None
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        super().__init__()
         self._rx = bytearray()
         self._oneoff: list[bytes] = []
 
     # ------------------------------------------------------------------ lifecycle
 
-    def start(self) -> ViscaEmulator:
+    thread_name = "visca-emulator"
+
+    def _open(self) -> None:
         if self.transport == "pty":
             self._master, self._slave = os.openpty()
             tty.setraw(self._master)
@@ -131,16 +134,8 @@ class ViscaEmulator:
         else:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.bind((self.host, self._udp_port))
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._loop, name="visca-emulator", daemon=True)
-        self._thread.start()
-        return self
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
-            self._thread = None
+    def _close(self) -> None:
         for fd in (self._master, self._slave):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -149,12 +144,6 @@ class ViscaEmulator:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> ViscaEmulator:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     # ------------------------------------------------------------------ properties
 
@@ -268,7 +257,7 @@ class ViscaEmulator:
 
     # ------------------------------------------------------------------ transports
 
-    def _loop(self) -> None:
+    def _serve(self) -> None:
         last = time.monotonic()
         fd = self._master if self._master is not None else self._sock
         assert fd is not None

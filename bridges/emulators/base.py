@@ -1,0 +1,78 @@
+"""What the device emulators share: a serving thread, its start and stop, a context manager.
+
+A subclass opens its transports in :meth:`Emulator._open` (a pty, a TCP
+listener, a UDP socket), serves them in :meth:`Emulator._serve` on a daemon
+thread until :attr:`Emulator._stop` is set, and closes them in
+:meth:`Emulator._close`. :meth:`Emulator.stop` also writes to a wake-up pipe
+(``_wake_r`` is readable then), so a thread blocked in ``select`` returns at once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import tty
+from typing import ClassVar, Self
+
+
+def open_pty() -> tuple[int, int]:
+    """A raw pty pair ``(master, slave)``, the master non-blocking: the emulator serves
+    the master, the driver opens ``os.ttyname(slave)`` as its serial port."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    return master, slave
+
+
+class Emulator:
+    """The life cycle of an emulator: ``start()`` / ``stop()``, or ``with Emulator():``."""
+
+    thread_name: ClassVar[str] = "emulator"
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._wake_r = -1
+        self._wake_w = -1
+
+    def _open(self) -> None:
+        """Open the transports (the subclass's)."""
+
+    def _close(self) -> None:
+        """Close the transports (the subclass's); the serving thread has stopped."""
+
+    def _serve(self) -> None:
+        """Serve until ``self._stop`` is set (the subclass's, on the emulator's thread)."""
+        raise NotImplementedError
+
+    def start(self) -> Self:
+        """Open the transports and start serving."""
+        self._open()
+        self._wake_r, self._wake_w = os.pipe()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._serve, name=self.thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop serving; close the transports, the wake-up pipe and the thread."""
+        self._stop.set()
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"x")
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        self._close()
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
