@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from damn import Input, Inputs
 from damn.behavior import Polygon, RegionBehavior
 from damn.camera import HeadModel, fill_polygon
+from damn.geometry import points_to_world_frame
 from damn.messages import DriveCommand, HeadState, Pose2D, RangeScan
 
 from .seek_goal import parse_point, positive
@@ -54,10 +55,7 @@ def strip(
     left = np.column_stack([x + nx * width / 2, y + ny * width / 2])
     right = np.column_stack([x - nx * width / 2, y - ny * width / 2])
     local = np.vstack([right, left[::-1]])
-    c, sn = math.cos(pose.theta), math.sin(pose.theta)
-    return np.column_stack(
-        [pose.x + c * local[:, 0] - sn * local[:, 1], pose.y + sn * local[:, 0] + c * local[:, 1]]
-    )
+    return points_to_world_frame(local, pose.x, pose.y, pose.theta)
 
 
 class LookAtGoal(RegionBehavior):
@@ -130,9 +128,8 @@ class AvoidKnownObstacles(RegionBehavior):
         pts = scan.points(None)
         if not len(pts):
             return
-        c, s = math.cos(scan.pose.theta), math.sin(scan.pose.theta)
-        wx = scan.pose.x + c * pts[:, 0] - s * pts[:, 1]
-        wy = scan.pose.y + s * pts[:, 0] + c * pts[:, 1]
+        p = scan.pose
+        wx, wy = points_to_world_frame(pts, p.x, p.y, p.theta).T
         for ix, iy in zip(
             np.floor(wx / self.cell_m).astype(int),
             np.floor(wy / self.cell_m).astype(int),
@@ -201,9 +198,7 @@ class LookNextToMapped(RegionBehavior):
 
     def look(self, pose: Pose2D, head: HeadState) -> None:
         fp = self.model.footprint(head.pan, head.tilt, samples=4)
-        c, s = math.cos(pose.theta), math.sin(pose.theta)
-        wx = pose.x + c * fp[:, 0] - s * fp[:, 1]
-        wy = pose.y + s * fp[:, 0] + c * fp[:, 1]
+        wx, wy = points_to_world_frame(fp, pose.x, pose.y, pose.theta).T
         cm = self.cell_m
         ix = np.arange(math.floor(wx.min() / cm), math.ceil(wx.max() / cm) + 1)
         iy = np.arange(math.floor(wy.min() / cm), math.ceil(wy.max() / cm) + 1)

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from damn import Input, Inputs
 from damn.behavior import Elements, UtilityBehavior
+from damn.geometry import points_to_world_frame
 from damn.messages import Pose2D, RangeScan
 
 from .follow_road import Polyline, road_from
@@ -81,9 +82,8 @@ class ObstacleUtility(UtilityBehavior):
             1
         ]
         pts, r = pts[np.sort(keep)], r[np.sort(keep)]
-        c, s = math.cos(scan.pose.theta), math.sin(scan.pose.theta)
-        x = scan.pose.x + c * pts[:, 0] - s * pts[:, 1]
-        y = scan.pose.y + s * pts[:, 0] + c * pts[:, 1]
+        p = scan.pose
+        x, y = points_to_world_frame(pts, p.x, p.y, p.theta).T
         return x, y, np.full(len(x), self.utility), self.noise + self.noise_per_m * r
 
 

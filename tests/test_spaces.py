@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
+from damn.geometry import points_to_world_frame
 from damn.spaces import (
     CommandSpace,
     arc_collision_distances,
@@ -296,6 +297,11 @@ def test_points_to_vehicle_frame() -> None:
     np.testing.assert_allclose(out, [[3.0, 0.0], [0.0, 1.0]], atol=1e-12)
     with pytest.raises(ValueError):
         points_to_vehicle_frame([1.0, 2.0], 0.0, 0.0, 0.0)
+    # And back: 3 m ahead and 1 m left of that vehicle, in the world.
+    back = points_to_world_frame([[3.0, 0.0], [0.0, 1.0]], 1.0, 2.0, math.pi / 2)
+    np.testing.assert_allclose(back, [[1.0, 5.0], [0.0, 2.0]], atol=1e-12)
+    with pytest.raises(ValueError):
+        points_to_world_frame([1.0, 2.0], 0.0, 0.0, 0.0)
 
 
 @FAST
@@ -315,6 +321,8 @@ def test_points_to_vehicle_frame_inverts_pose(
     assert back_x == pytest.approx(px, abs=1e-9)
     assert back_y == pytest.approx(py, abs=1e-9)
     assert math.hypot(*local) == pytest.approx(math.hypot(px - x, py - y), abs=1e-9)
+    back = points_to_world_frame([local], x, y, theta)[0]  # the inverse, as a function
+    assert back == pytest.approx([back_x, back_y], abs=1e-9)
 
 
 def _reference_clearance(k: float, s: NDArray[np.float64], obstacle: tuple[float, float]) -> Any:

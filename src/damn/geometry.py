@@ -15,6 +15,7 @@ __all__ = [
     "angle_diff",
     "beam_angles",
     "points_to_vehicle_frame",
+    "points_to_world_frame",
     "relative_pose",
     "scan_points",
     "toward",
@@ -68,6 +69,21 @@ def points_to_vehicle_frame(
     dy = pts[:, 1] - float(pose_y)
     # Rotation by -theta: R(-theta) @ (dx, dy).
     return np.stack((c * dx + s * dy, -s * dx + c * dy), axis=1)
+
+
+def points_to_world_frame(
+    points_xy: ArrayLike, pose_x: float, pose_y: float, pose_theta: float
+) -> NDArray[np.float64]:
+    """The inverse of :func:`points_to_vehicle_frame`: points (Nx2, m) in the frame of a
+    vehicle at ``(pose_x, pose_y, pose_theta)`` into the world frame. Returns an (N, 2)
+    float64 array; raises ValueError if the input is not (N, 2)."""
+    pts = np.asarray(points_xy, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points_xy must have shape (N, 2), got {pts.shape}")
+    c = math.cos(pose_theta)
+    s = math.sin(pose_theta)
+    x, y = pts[:, 0], pts[:, 1]
+    return np.stack((pose_x + c * x - s * y, pose_y + s * x + c * y), axis=1)
 
 
 def relative_pose(

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from damn.camera import HeadModel, fill_polygon
-from damn.geometry import toward
+from damn.geometry import points_to_world_frame, toward
 
 
 @dataclass
@@ -161,6 +161,4 @@ def world_footprint(
     model: HeadModel, pan: float, tilt: float, x: float, y: float, theta: float
 ) -> NDArray[np.float64]:
     """The footprint of a camera at (pan, tilt) on a vehicle at (x, y, theta), world frame."""
-    fp = model.footprint(pan, tilt, samples=4)
-    c, s = math.cos(theta), math.sin(theta)
-    return np.column_stack([x + c * fp[:, 0] - s * fp[:, 1], y + s * fp[:, 0] + c * fp[:, 1]])
+    return points_to_world_frame(model.footprint(pan, tilt, samples=4), x, y, theta)
