@@ -1,6 +1,7 @@
 """What the device emulators share: a serving thread, its start and stop, a context manager.
 
-A subclass opens its transports in :meth:`Emulator._open` (a pty, a TCP
+A subclass opens its transports in :meth:`Emulator._open` (a pty with
+:meth:`Emulator._open_pty`, a TCP
 listener, a UDP socket), serves them in :meth:`Emulator._serve` on a daemon
 thread until :attr:`Emulator._stop` is set, and closes them in
 :meth:`Emulator._close`. :meth:`Emulator.stop` also writes to a wake-up pipe
@@ -16,15 +17,6 @@ import tty
 from typing import ClassVar, Self
 
 
-def open_pty() -> tuple[int, int]:
-    """A raw pty pair ``(master, slave)``, the master non-blocking: the emulator serves
-    the master, the driver opens ``os.ttyname(slave)`` as its serial port."""
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    os.set_blocking(master, False)
-    return master, slave
-
-
 class Emulator:
     """The life cycle of an emulator: ``start()`` / ``stop()``, or ``with Emulator():``."""
 
@@ -35,6 +27,27 @@ class Emulator:
         self._stop = threading.Event()
         self._wake_r = -1
         self._wake_w = -1
+        self._master = -1  # the pty an emulator serves (:meth:`_open_pty`), or -1
+        self._slave = -1
+
+    def _open_pty(self) -> None:
+        """Open a raw pty pair, the master non-blocking: the emulator serves the master,
+        the driver opens :attr:`pty_path` as its serial port."""
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self._master, False)
+
+    def _close_pty(self) -> None:
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._master = self._slave = -1
+
+    @property
+    def pty_path(self) -> str:
+        """The serial device to open (the pty's slave side)."""
+        return os.ttyname(self._slave)
 
     def _open(self) -> None:
         """Open the transports (the subclass's)."""

@@ -41,7 +41,7 @@ import threading
 import time
 from collections.abc import Sequence
 
-from bridges.emulators.base import Emulator, open_pty
+from bridges.emulators.base import Emulator
 
 GARBAGE = b"\x8f\xfe#%\x00&\xa0 ~\r\n"
 """What a garbled reply is replaced by."""
@@ -112,8 +112,6 @@ class FlirPtuEmulator(Emulator):
         self._received: list[str] = []
         self._requested_tcp = tcp_port
         super().__init__()
-        self._master = -1
-        self._slave = -1
         self._listener: socket.socket | None = None
         self._conns: list[_Conn] = []
 
@@ -123,7 +121,7 @@ class FlirPtuEmulator(Emulator):
 
     def _open(self) -> None:
         """Open the pty (and the TCP listener)."""
-        self._master, self._slave = open_pty()
+        self._open_pty()
         self._conns.append(_Conn(self._master))
         if self._requested_tcp is not None:
             ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -142,18 +140,9 @@ class FlirPtuEmulator(Emulator):
         if self._listener is not None:
             self._listener.close()
             self._listener = None
-        for fd in (self._master, self._slave):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = -1
+        self._close_pty()
 
     # ------------------------------------------------------------------ for tests
-
-    @property
-    def pty_path(self) -> str:
-        """The serial device to open (the pty's slave side)."""
-        return os.ttyname(self._slave)
 
     @property
     def tcp_port(self) -> int:

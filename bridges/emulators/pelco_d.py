@@ -40,7 +40,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-from bridges.emulators.base import Emulator, open_pty
+from bridges.emulators.base import Emulator
 
 GARBAGE = bytes((0x00, 0x13, 0x59, 0x7E, 0xFE, 0x42, 0x01, 0x00, 0x5B))
 """What a garbled answer is replaced by (no 0xFF in it)."""
@@ -91,8 +91,6 @@ class PelcoDEmulator(Emulator):
         self._frames: list[bytes] = []
         self._requested_udp = udp_port
         super().__init__()
-        self._master = -1
-        self._slave = -1
         self._udp: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         self._inbuf = bytearray()
@@ -103,7 +101,7 @@ class PelcoDEmulator(Emulator):
 
     def _open(self) -> None:
         """Open the pty (and the UDP socket)."""
-        self._master, self._slave = open_pty()
+        self._open_pty()
         if self._requested_udp is not None:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", self._requested_udp))
@@ -115,18 +113,9 @@ class PelcoDEmulator(Emulator):
         if self._udp is not None:
             self._udp.close()
             self._udp = None
-        for fd in (self._master, self._slave):
-            if fd >= 0:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = -1
+        self._close_pty()
 
     # ------------------------------------------------------------------ for tests
-
-    @property
-    def pty_path(self) -> str:
-        """The serial device to open (the pty's slave side)."""
-        return os.ttyname(self._slave)
 
     @property
     def udp_port(self) -> int:

@@ -37,7 +37,6 @@ short).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import select
 import signal
@@ -45,7 +44,6 @@ import socket
 import struct
 import threading
 import time
-import tty
 from typing import Literal
 
 from bridges.emulators.base import Emulator
@@ -114,8 +112,6 @@ class ViscaEmulator(Emulator):
         self.resets = 0
         self.received = 0
         # transport
-        self._master: int | None = None
-        self._slave: int | None = None
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         super().__init__()
@@ -128,19 +124,13 @@ class ViscaEmulator(Emulator):
 
     def _open(self) -> None:
         if self.transport == "pty":
-            self._master, self._slave = os.openpty()
-            tty.setraw(self._master)
-            tty.setraw(self._slave)
+            self._open_pty()
         else:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.bind((self.host, self._udp_port))
 
     def _close(self) -> None:
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                with contextlib.suppress(OSError):
-                    os.close(fd)
-        self._master = self._slave = None
+        self._close_pty()
         if self._sock is not None:
             self._sock.close()
             self._sock = None
@@ -150,9 +140,9 @@ class ViscaEmulator(Emulator):
     @property
     def path(self) -> str:
         """The pty's device path (what the driver opens)."""
-        if self._slave is None:
+        if self._slave < 0:
             raise RuntimeError("not a started pty emulator")
-        return os.ttyname(self._slave)
+        return self.pty_path
 
     @property
     def port(self) -> int:
@@ -259,7 +249,7 @@ class ViscaEmulator(Emulator):
 
     def _serve(self) -> None:
         last = time.monotonic()
-        fd = self._master if self._master is not None else self._sock
+        fd = self._master if self._master >= 0 else self._sock
         assert fd is not None
         while not self._stop.is_set():
             try:
@@ -284,7 +274,7 @@ class ViscaEmulator(Emulator):
     def _raw(self, data: bytes) -> None:
         """Write bytes as they are (a datagram of their own over IP)."""
         try:
-            if self._master is not None:
+            if self._master >= 0:
                 os.write(self._master, data)
             elif self._sock is not None and self._peer is not None:
                 self._sock.sendto(data, self._peer)
@@ -303,7 +293,7 @@ class ViscaEmulator(Emulator):
                 self._raw(r)
 
     def _receive(self) -> None:
-        if self._master is not None:
+        if self._master >= 0:
             self._rx += os.read(self._master, 1024)
             while (end := self._rx.find(0xFF)) >= 0:
                 frame = bytes(self._rx[: end + 1])
