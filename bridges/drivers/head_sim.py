@@ -15,61 +15,30 @@ without the simulator).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import ClassVar
 
-from damn.bus import Publisher, Subscription
+from bridges.drivers.sim import HwLink
 from damn.messages import HeadState, PanTiltCommand
 from damn.node import Node
 from damn.sim.head import SimHead
 
 
-class SimHeadDriver:
-    """Publishes PanTiltCommand on ``hw/<device>/cmd``, reads ``hw/<device>/state``."""
+class SimHeadDriver(HwLink[PanTiltCommand, HeadState]):
+    """Publishes PanTiltCommand on ``hw/<device>/cmd``, reads ``hw/<device>/state``. A
+    head holds where it is: no last command on close."""
+
+    command_type = PanTiltCommand
+    state_type = HeadState
 
     def __init__(self, *, device: str = "head") -> None:
-        self.device = device
-        self._bridge: Any = None
-        self._pub: Publisher[PanTiltCommand] | None = None
-        self._sub: Subscription[HeadState] | None = None
-        self._seq = 0
-        self.states_in = 0
-
-    async def open(self, bridge: Any) -> None:
-        self._bridge = bridge
-        t = bridge.topics
-        self._pub = bridge.bus.publisher(t.hw(self.device, "cmd"), PanTiltCommand, kind="command")
-        self._sub = bridge.bus.subscribe(t.hw(self.device, "state"), HeadState, delivery="latest")
+        super().__init__(device=device)
 
     def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        if self._pub is None or self._bridge is None:
-            return
-        self._seq += 1
-        self._pub.publish(
-            PanTiltCommand(
-                source=self._bridge.name, seq=self._seq, stamp_ns=now_ns, pan=pan, tilt=tilt
+        self._publish(
+            lambda source, seq: PanTiltCommand(
+                source=source, seq=seq, stamp_ns=now_ns, pan=pan, tilt=tilt
             )
         )
-
-    def poll_state(self) -> HeadState | None:
-        if self._sub is None:
-            return None
-        pending = self._sub.drain()
-        if not pending:
-            return None
-        self.states_in += len(pending)
-        return pending[-1][1]
-
-    async def close(self) -> None:
-        # A head holds where it is: no last command on the way out.
-        if self._pub is not None:
-            self._pub.close()
-            self._pub = None
-        if self._sub is not None:
-            self._sub.close()
-            self._sub = None
-
-    def info(self) -> dict[str, str]:
-        return {"device": self.device, "sent": str(self._seq), "states_in": str(self.states_in)}
 
 
 class FakeHead(Node):

@@ -16,53 +16,56 @@ simulator: ``damn run bridges.drivers.sim:FakeHardware --name hw``.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, ClassVar
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
 
 from damn.bus import Publisher, Subscription
 from damn.clock import NS
-from damn.messages import DriveCommand, Pose2D, VehicleState
+from damn.messages import DriveCommand, Message, Pose2D, VehicleState
 from damn.node import Node
 
 if TYPE_CHECKING:
-    from damn.bridge import VehicleBridge
+    pass
 
 
-class SimDriver:
-    """Publishes DriveCommand on ``hw/<device>/cmd``, reads ``hw/<device>/state``."""
+C = TypeVar("C", bound=Message)
+S = TypeVar("S", bound=Message)
 
-    def __init__(self, *, device: str = "vehicle") -> None:
+
+class HwLink(Generic[C, S]):
+    """A simulated device's link over the bus: commands of type ``C`` out on
+    ``hw/<device>/cmd``, measured states of type ``S`` in on ``hw/<device>/state``.
+    The simulator's drivers (vehicle and head) are its subclasses."""
+
+    command_type: type[C]
+    state_type: type[S]
+
+    def __init__(self, *, device: str) -> None:
         self.device = device
-        self._bridge: VehicleBridge | None = None
-        self._pub: Publisher[DriveCommand] | None = None
-        self._sub: Subscription[VehicleState] | None = None
+        self._bridge: Any = None
+        self._pub: Publisher[C] | None = None
+        self._sub: Subscription[S] | None = None
         self._seq = 0
-        self._k = 0.0
         self.states_in = 0
 
-    async def open(self, bridge: VehicleBridge) -> None:
+    async def open(self, bridge: Any) -> None:
         self._bridge = bridge
         t = bridge.topics
-        self._pub = bridge.bus.publisher(t.hw(self.device, "cmd"), DriveCommand, kind="command")
+        self._pub = bridge.bus.publisher(
+            t.hw(self.device, "cmd"), self.command_type, kind="command"
+        )
         self._sub = bridge.bus.subscribe(
-            t.hw(self.device, "state"), VehicleState, delivery="latest"
+            t.hw(self.device, "state"), self.state_type, delivery="latest"
         )
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
+    def _publish(self, make: Callable[[str, int], C]) -> None:
+        """Publish ``make(source, seq)`` (a no-op before ``open`` or after ``close``)."""
         if self._pub is None or self._bridge is None:
             return
         self._seq += 1
-        self._k = curvature
-        self._pub.publish(
-            DriveCommand(
-                source=self._bridge.name,
-                seq=self._seq,
-                stamp_ns=now_ns,
-                curvature=curvature,
-                speed=speed,
-            )
-        )
+        self._pub.publish(make(self._bridge.name, self._seq))
 
-    def poll_state(self) -> VehicleState | None:
+    def poll_state(self) -> S | None:
         if self._sub is None:
             return None
         pending = self._sub.drain()
@@ -72,9 +75,7 @@ class SimDriver:
         return pending[-1][1]
 
     async def close(self) -> None:
-        if self._pub is not None and self._bridge is not None:
-            if not self._bridge.handed_over:  # a replacement drives: no last stop from here
-                self.send(self._k, 0.0, self._bridge.clock.now_ns())
+        if self._pub is not None:
             self._pub.close()
             self._pub = None
         if self._sub is not None:
@@ -83,6 +84,31 @@ class SimDriver:
 
     def info(self) -> dict[str, str]:
         return {"device": self.device, "sent": str(self._seq), "states_in": str(self.states_in)}
+
+
+class SimDriver(HwLink[DriveCommand, VehicleState]):
+    """Publishes DriveCommand on ``hw/<device>/cmd``, reads ``hw/<device>/state``."""
+
+    command_type = DriveCommand
+    state_type = VehicleState
+
+    def __init__(self, *, device: str = "vehicle") -> None:
+        super().__init__(device=device)
+        self._k = 0.0
+
+    def send(self, curvature: float, speed: float, now_ns: int) -> None:
+        self._k = curvature
+        self._publish(
+            lambda source, seq: DriveCommand(
+                source=source, seq=seq, stamp_ns=now_ns, curvature=curvature, speed=speed
+            )
+        )
+
+    async def close(self) -> None:
+        if self._pub is not None and self._bridge is not None and not self._bridge.handed_over:
+            # A last stop (unless a replacement drives: then no last command from here).
+            self.send(self._k, 0.0, self._bridge.clock.now_ns())
+        await super().close()
 
 
 class FakeHardware(Node):
