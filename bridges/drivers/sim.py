@@ -17,16 +17,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 from damn.bus import Publisher, Subscription
 from damn.clock import NS
 from damn.messages import DriveCommand, Message, Pose2D, VehicleState
 from damn.node import Node
-
-if TYPE_CHECKING:
-    pass
-
 
 C = TypeVar("C", bound=Message)
 S = TypeVar("S", bound=Message)
