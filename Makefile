@@ -10,23 +10,38 @@ PEERS_ROS2 := .venv-peers-ros2
 PEERS_DORA := .venv-peers-dora
 PEERS      := $(PEERS_ROS2)/.installed $(PEERS_DORA)/.installed
 
-.PHONY: setup test check lint demo bench bench-nav bench-peers clean
+.PHONY: setup test test-fast peers netns-tools check lint demo demo-runs bench bench-nav bench-peers clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev,ros2-rclpy]'
+	$(PY) -m pip install -q -e '.[dev,viz,record,ros2-rclpy]'
 	# MAVProxy as a real MAVLink peer for the bridge tests; its declared
 	# dependencies (opencv, wx...) are GUI extras we do not need.
 	$(PY) -m pip install -q --no-deps MAVProxy pyserial pynmeagps
 	touch $(STAMP)
 
-test: setup $(PEERS)  ## run the whole test suite (unit, property, integration over Zenoh, peers)
-	$(PY) -m pytest
+# The whole suite, stage by stage (markers, tests/conftest.py); the first failing stage
+# stops it. The peer venvs are built only once unit and integration passed.
+test: setup  ## run every test: unit, then integration, then netns and peers
+	$(PY) -m pytest -m unit
+	$(PY) -m pytest -m integration
+	$(MAKE) --no-print-directory peers netns-tools
+	$(PY) -m pytest -m "netns or peers"
 
-check: setup  ## verify: ruff lint + format, mypy strict on src/
+# The netns tests need iproute2 (ip, bridge) and libfaketime (a host whose clock is off):
+# Debian packages, installed when missing and this is root (as on CI).
+netns-tools:
+	@command -v ip >/dev/null && command -v bridge >/dev/null && command -v faketime >/dev/null \
+	  || { [ "$$(id -u)" = 0 ] && apt-get update -q && apt-get install -y -q iproute2 faketime; } \
+	  || echo "netns-tools: iproute2 and faketime are missing (not root): the netns tests will say so"
+
+test-fast: setup  ## the unit tests only (no processes, no network), in parallel
+	$(PY) -m pytest -m unit -n auto
+
+check: setup  ## verify: ruff lint + format; mypy, strict on src/damn, default on behaviors/ bridges/ benchmarks/ (pyproject.toml)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
@@ -42,6 +57,7 @@ bench: setup  ## performance figures (see docs/performance.md)
 	$(PY) -m benchmarks
 
 # Peers for side-by-side figures, each in its own venv (see the variables above).
+peers: $(PEERS)
 
 $(PEERS_ROS2)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(PEERS_ROS2)
@@ -57,11 +73,14 @@ $(PEERS_DORA)/.installed: pyproject.toml
 	$(PEERS_DORA)/bin/python -m pip install -q -e .
 	touch $@
 
-bench-peers: setup $(PEERS)  ## the chain on damn vs ROS 2 rclpy and dora-rs, one run (needs root: netns)
+bench-peers: setup $(PEERS)  ## the chain on damn vs ROS 2 rclpy (a process per node, and all in one) and dora-rs, one run (needs root: netns)
 	$(PY) -m benchmarks --only peers --out out/bench-peers
 
 bench-nav: setup  ## navigation benchmark: strategies x scenarios (docs/navigation.md)
 	$(VENV)/bin/damn bench nav
+
+demo-runs: setup  ## 60 consecutive demo runs in three conditions; prints the counts (docs/navigation.md)
+	$(PY) -m benchmarks.demo_runs
 
 clean:
 	rm -rf $(VENV) .venv-peers-* out .pytest_cache .mypy_cache .ruff_cache

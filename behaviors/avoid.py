@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from behaviors.seek_goal import ordered
 from damn import Input, Inputs, TurnBehavior, clearance_votes
 from damn.messages import RangeScan, VehicleState
 
@@ -121,11 +122,7 @@ class AvoidObstacles(TurnBehavior):
         super().__init__(name, rate_hz=rate_hz, **kwargs)
         if not (math.isfinite(vehicle_radius) and vehicle_radius > 0.0):
             raise ValueError(f"vehicle_radius must be > 0 m, got {vehicle_radius!r}")
-        if not (0.0 <= stop_distance < safe_distance and math.isfinite(safe_distance)):
-            raise ValueError(
-                f"need 0 <= stop_distance < safe_distance (m), got {stop_distance!r}, "
-                f"{safe_distance!r}"
-            )
+        ordered(stop_distance, safe_distance, ("stop_distance", "safe_distance"))
         if max_distance is not None and not (
             math.isfinite(max_distance) and max_distance > stop_distance
         ):

@@ -81,6 +81,14 @@ def positive(value: float, what: str) -> float:
     return v
 
 
+def ordered(near: float, far: float, names: tuple[str, str]) -> tuple[float, float]:
+    """``(near, far)`` as floats if ``0 <= near < far`` (both finite, m), else ValueError
+    naming both parameters."""
+    if not (math.isfinite(near) and math.isfinite(far) and 0.0 <= near < far):
+        raise ValueError(f"need 0 <= {names[0]} < {names[1]} (m), got {near!r}, {far!r}")
+    return float(near), float(far)
+
+
 def goal_from(goal: Sequence[float] | None, scenario: str | None) -> tuple[float, float]:
     """The goal (m, world frame): ``goal`` if given, else the goal of ``scenario``."""
     if goal is not None:

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from behaviors.seek_goal import goal_from, positive
+from behaviors.avoid import arc_free_distances
+from behaviors.seek_goal import goal_from, ordered, positive
 from damn import Input, Inputs, SpeedBehavior
 from damn.geometry import beam_angles, wrap_angles
 from damn.messages import RangeScan, VehicleState, unpack_f32
@@ -64,6 +65,12 @@ class SlowNearObstacles(SpeedBehavior):
         corridor: if given, a return counts only when it also lies within this lateral
             distance (m) of the vehicle's centerline, so obstacles being passed beside
             the vehicle do not slow it; default None (the cone alone).
+        arc_radius: if given (m), and while the vehicle state is known, the range is also
+            no more than the free distance along the arc the vehicle is on (its measured
+            curvature, +-0.05 1/m) for a disc of this radius
+            (:func:`~behaviors.avoid.arc_free_distances`, plus ``arc_radius``, so it
+            compares as a range): a turning vehicle slows for what lies on its curve,
+            which a straight cone or corridor misses; default None (off).
         bins, max_speed (m/s), rate_hz (default 10 Hz), ttl_s, ... : see SpeedBehavior.
     """
 
@@ -77,18 +84,16 @@ class SlowNearObstacles(SpeedBehavior):
         stop_distance: float = 0.8,
         slow_distance: float = 4.0,
         corridor: float | None = None,
+        arc_radius: float | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(name, **kwargs)
         self.cone = positive(cone, "cone")
         self.corridor = None if corridor is None else positive(corridor, "corridor")
-        if not (0.0 <= stop_distance < slow_distance and math.isfinite(slow_distance)):
-            raise ValueError(
-                f"need 0 <= stop_distance < slow_distance (m), got {stop_distance!r}, "
-                f"{slow_distance!r}"
-            )
-        self.stop_distance = float(stop_distance)
-        self.slow_distance = float(slow_distance)
+        self.arc_radius = None if arc_radius is None else positive(arc_radius, "arc_radius")
+        self.stop_distance, self.slow_distance = ordered(
+            stop_distance, slow_distance, ("stop_distance", "slow_distance")
+        )
 
     def nearest_ahead(self, scan: RangeScan) -> float:
         """Range (m) of the nearest return within the cone; ``inf`` when there is none."""
@@ -99,11 +104,27 @@ class SlowNearObstacles(SpeedBehavior):
             hit &= np.abs(r * np.sin(a)) <= self.corridor
         return float(np.min(r[hit])) if hit.any() else math.inf
 
+    def along_arc(self, scan: RangeScan, state: VehicleState) -> float:
+        """Free distance (m) along the vehicle's current arc (see ``arc_radius``): how far
+        the disc moves before it touches a return (0: touching)."""
+        assert self.arc_radius is not None
+        k = state.curvature
+        d = arc_free_distances(
+            [k - 0.05, k, k + 0.05],
+            scan.points(state.pose),
+            vehicle_radius=self.arc_radius,
+            max_distance=self.slow_distance,
+        )
+        return float(np.min(d))
+
     def vote(self, inputs: Inputs) -> float | None:
         scan = inputs[self.scan]
         if scan is None:
             return None
         d = self.nearest_ahead(scan)
+        state = inputs.state
+        if self.arc_radius is not None and state is not None:
+            d = min(d, self.along_arc(scan, state) + self.arc_radius)  # as a range
         return ramp(d, self.stop_distance, self.slow_distance, self.space.hi)
 
 
@@ -166,14 +187,11 @@ class GoalApproach(SpeedBehavior):
     ) -> None:
         super().__init__(name, **kwargs)
         self.goal = goal_from(goal, scenario)
-        if not (0.0 <= stop_radius < slow_radius and math.isfinite(slow_radius)):
-            raise ValueError(
-                f"need 0 <= stop_radius < slow_radius (m), got {stop_radius!r}, {slow_radius!r}"
-            )
+        self.stop_radius, self.slow_radius = ordered(
+            stop_radius, slow_radius, ("stop_radius", "slow_radius")
+        )
         if not (math.isfinite(creep) and creep >= 0.0):
             raise ValueError(f"creep must be >= 0 m/s, got {creep!r}")
-        self.stop_radius = float(stop_radius)
-        self.slow_radius = float(slow_radius)
         self.creep = min(float(creep), float(self.space.hi))
 
     def limit(self, distance: float) -> float:

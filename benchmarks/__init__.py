@@ -6,6 +6,7 @@ Sections (each a module with ``run(scale, out) -> dict``):
 - :mod:`benchmarks.fusion_cost`: fusion and full arbiter-cycle cost, in-process;
 - :mod:`benchmarks.regard_cost`: the field-of-regard arbiter's cycle, in-process;
 - :mod:`benchmarks.path_cost`: the path arbiter's cycle, in-process;
+- :mod:`benchmarks.behavior_cost`: one vote of the demo's avoid behavior, in-process;
 - :mod:`benchmarks.arbiter_capacity`: votes/s an arbiter process ingests at 100 Hz;
 - :mod:`benchmarks.chain`: vote-to-actuator latency, N behavior processes -> drive
   arbiter -> bridge -> actuator;

@@ -17,12 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import SCALES, Scale, machine
-from benchmarks.chain import MODE_TITLES
+from benchmarks.chain import MODE_TITLES, target_rows
 
 SECTIONS = (
     "fusion_cost",
     "regard_cost",
     "path_cost",
+    "behavior_cost",
     "bus_hop",
     "arbiter_capacity",
     "chain",
@@ -30,7 +31,7 @@ SECTIONS = (
     "peers",
 )
 OPT_IN = ("peers",)  # run only when named with --only (``make bench-peers``)
-HOP_TARGET = 1.5  # typed round trip p50 / raw zenoh-python's
+HOP_TARGET = 1.3  # typed round trip p50 / raw zenoh-python's (issue #16)
 CHAIN_TARGET = 0.5  # chain p50 / each peer's
 
 
@@ -45,6 +46,8 @@ def _section(name: str) -> tuple[Callable[[Scale, Path], dict[str, Any]], Callab
         from benchmarks import regard_cost as mod  # type: ignore[no-redef]
     elif name == "path_cost":
         from benchmarks import path_cost as mod  # type: ignore[no-redef]
+    elif name == "behavior_cost":
+        from benchmarks import behavior_cost as mod  # type: ignore[no-redef]
     elif name == "bus_hop":
         from benchmarks import bus_hop as mod  # type: ignore[no-redef]
     elif name == "chain":
@@ -64,7 +67,10 @@ def summary(results: dict[str, Any]) -> list[str]:
     fc = results.get("fusion_cost", {})
     if "target" in fc:
         t = fc["target"]
-        rows.append((t["what"], f"{t['measured_us']:.1f} µs", "met" if t["met"] else "missed"))
+        got = f"{t['measured_us']:.1f} µs"
+        if "ratio" in t:  # fuse over a single w @ v of the same size, in the same run
+            got = f"{t['ratio']:.1f}x ({got} / {t['matmul_us']:.1f} µs)"
+        rows.append((t["what"], got, "met" if t["met"] else "missed"))
     rc = results.get("regard_cost", {})
     if "target" in rc:
         t = rc["target"]
@@ -73,6 +79,10 @@ def summary(results: dict[str, Any]) -> list[str]:
     if "target" in pc:
         t = pc["target"]
         rows.append((t["what"], f"{t['measured_ms']:.1f} ms", _met(t["met"])))
+    bc = results.get("behavior_cost", {})
+    if "target" in bc:
+        t = bc["target"]
+        rows.append((t["what"], f"{t['measured_ms']:.3f} ms", _met(t["met"])))
     ac = results.get("arbiter_capacity", {})
     if "target" in ac:
         t = ac["target"]
@@ -113,6 +123,7 @@ def summary(results: dict[str, Any]) -> list[str]:
                     "(no target)",
                 )
             )
+    rows += target_rows(ch)
     su = results.get("startup", {}).get("median_s", {})
     if "first_moving" in su:
         rows.append(
@@ -122,21 +133,22 @@ def summary(results: dict[str, Any]) -> list[str]:
                 "(no target)",
             )
         )
-    pe = results.get("peers", {})
-    for peer, title in (("ros2", "ROS 2"), ("dora", "dora-rs")):
-        ratios = pe.get(f"ratios_damn_over_{peer}", [])
-        for row in ratios:
-            top = max(x["n_behaviors"] for x in ratios)
-            if row["n_behaviors"] != top or row["actuator_p50_ms"] is None:
-                continue
-            rows.append(
-                (
-                    f"vote -> actuator p50 damn/{title}, {top} behaviors, arbiter "
-                    + MODE_TITLES[row["mode"]],
-                    f"{row['actuator_p50_ms']:.2f}x (p99 {row['actuator_p99_ms']:.2f}x)",
-                    f"<= {CHAIN_TARGET}x: " + _met(row["actuator_p50_ms"] <= CHAIN_TARGET),
-                )
+    for variant, res in results.get("startup", {}).get("variants", {}).items():
+        m, mem = res["median_s"].get("first_moving"), res["memory_mb"].get("rss_mb")
+        if m is None or mem is None:
+            continue
+        t = results["startup"]["target"]
+        rows.append(
+            (
+                f"the demo, {variant}: first moving command (median), resident memory",
+                f"{m:.2f} s, {mem:.0f} MB",
+                ("met" if t["met"] else "missed") if variant == "one group" else "(beside it)",
             )
+        )
+    if "ratios_best" in (pe := results.get("peers", {})):
+        from benchmarks import peers
+
+        rows += peers.summary_rows(pe, CHAIN_TARGET)
     lines = ["| figure | measured | target |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     return [*lines, ""]

@@ -18,10 +18,12 @@ received. An arbiter that answers no status query under load is starved. For it 
 figures run from an idle snapshot to the end of the backlog.
 
 Runs: unpinned with 1 (and 2) generators, and "pinned" (the arbiter alone on CPU 0;
-the generators and this process on CPU 1). Target: >= 100,000 votes/s ingested while
-cycling at 100 Hz. When it is missed, the stock arbiter runs once more under
-``python -m cProfile`` (the event-loop thread only; the Zenoh callback thread shows in
-the per-thread CPU).
+the generators and this process on CPU 1). The arbiter declares each kept behavior's
+vote key to Zenoh (``Transport.declare_keyexpr``), so Zenoh's receive thread routes a
+vote by a cached route instead of computing it again. Target (issue #16): >= 250,000
+votes/s ingested by the stock arbiter while cycling at 100 Hz. When it is missed, the stock arbiter runs once more
+under ``python -m cProfile`` (the event-loop thread only; the Zenoh callback thread
+shows in the per-thread CPU).
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ ARBITER = "turn"
 BINS = 201
 BEHAVIORS = 32
 RATE_HZ = 100.0
-TARGET_VOTES_PER_S = 100_000
+TARGET_VOTES_PER_S = 250_000
 ARBITER_CPU, REST_CPU = 0, 1
 
 
@@ -193,10 +195,13 @@ class _Probe:
         self.transport.close()
 
 
+VARIANTS = {"stock": "damn.arbiter:ArbiterNode"}
+
+
 def arbiter_command(variant: str) -> list[str]:
     """How the arbiter is started: exactly as deployed (``damn run``)."""
     params = json.dumps(arbiter_params())
-    return ["-m", "damn", "run", "damn.arbiter:ArbiterNode", "--name", ARBITER, "--params", params]
+    return ["-m", "damn", "run", VARIANTS[variant], "--name", ARBITER, "--params", params]
 
 
 class _Cluster:
@@ -413,9 +418,15 @@ async def _run_all(scale: Scale, out: Path) -> dict[str, Any]:
             runs.append(await capacity_run(kids, g, scale))
         if scale.capacity_pinned:
             runs.append(await capacity_run(kids, 1, scale, pinned=True))
-        # The best run that kept the cycle rate (any run if none did).
-        cycling = [r for r in runs if r["cycles_per_s"] >= 0.95 * RATE_HZ] or runs
-        best = max(cycling, key=lambda r: r["votes_per_s"])
+
+        def best_of(variant: str) -> dict[str, Any] | None:
+            """The variant's best run that kept the cycle rate (any run if none did)."""
+            mine = [r for r in runs if r["variant"] == variant]
+            cycling = [r for r in mine if r["cycles_per_s"] >= 0.95 * RATE_HZ] or mine
+            return max(cycling, key=lambda r: r["votes_per_s"]) if cycling else None
+
+        best = best_of("stock")
+        assert best is not None
         met = best["votes_per_s"] >= TARGET_VOTES_PER_S and best["cycles_per_s"] >= 0.95 * RATE_HZ
         result: dict[str, Any] = {
             "runs": runs,
@@ -460,7 +471,12 @@ def plot(result: dict[str, Any], out: Path) -> list[str]:
     x = np.arange(len(runs))
     ax.bar(x - 0.2, [r["votes_per_s"] / 1e3 for r in runs], 0.4, label="ingested votes/s")
     ax.bar(x + 0.2, [r["cycles_per_s"] for r in runs], 0.4, label="cycles/s (x1)")
-    ax.axhline(TARGET_VOTES_PER_S / 1e3, color="red", ls=":", label="target 100 k votes/s")
+    ax.axhline(
+        TARGET_VOTES_PER_S / 1e3,
+        color="red",
+        ls=":",
+        label=f"target {TARGET_VOTES_PER_S // 1000} k votes/s",
+    )
     ax.set_xticks(x, labels, fontsize=7)
     ax.set_ylabel("k votes/s  |  cycles/s")
     ax.set_title(f"arbiter ingest ({BEHAVIORS} behaviors x {BINS} bins, {RATE_HZ:.0f} Hz)")

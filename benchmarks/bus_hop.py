@@ -261,15 +261,17 @@ def ping_raw(connect: str, n: int, warmup: int, channel: bool) -> dict[str, Any]
             pub = session.declare_publisher(
                 ping_key(kind), congestion_control=zenoh.CongestionControl.DROP
             )
+            chan: zenoh.Subscriber[Any]  # a channel's or a callback's, by `channel`
+            # try_recv() and recv() read the one or the other: the same signature in both.
             if channel:
                 chan = session.declare_subscriber(pong_key(kind), zenoh.handlers.FifoChannel(1024))
 
-                def try_recv(chan: Any = chan) -> bytes | None:
-                    s = chan.try_recv()
+                def try_recv(src: Any = chan) -> bytes | None:
+                    s = src.try_recv()
                     return None if s is None else bytes(s.payload.to_bytes())
 
-                def recv(chan: Any = chan) -> bytes:
-                    return bytes(chan.recv().payload.to_bytes())
+                def recv(src: Any = chan) -> bytes:
+                    return bytes(src.recv().payload.to_bytes())
             else:
                 q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
 
@@ -278,14 +280,14 @@ def ping_raw(connect: str, n: int, warmup: int, channel: bool) -> dict[str, Any]
 
                 chan = session.declare_subscriber(pong_key(kind), on_pong)
 
-                def try_recv(q: queue.SimpleQueue[bytes] = q) -> bytes | None:
+                def try_recv(src: Any = q) -> bytes | None:
                     try:
-                        return q.get_nowait()
+                        return src.get_nowait()
                     except queue.Empty:
                         return None
 
-                def recv(q: queue.SimpleQueue[bytes] = q) -> bytes:
-                    return q.get(timeout=5.0)
+                def recv(src: Any = q) -> bytes:
+                    return src.get(timeout=5.0)
 
             # Probe until the echo answers (both sides' declarations have propagated).
             probe = raw_payload(size, -1)
@@ -459,7 +461,8 @@ def send_raw(connect: str, m: int, pause_s: float) -> dict[str, Any]:
                 tp_key(kind), congestion_control=zenoh.CongestionControl.DROP
             )
             end = time.monotonic() + 15
-            while not pub.matching_status.matching:
+            # zenoh 1.10's stub types matching_status as bool; it is a MatchingStatus
+            while not pub.matching_status.matching:  # type: ignore[attr-defined]
                 if time.monotonic() > end:
                     raise RuntimeError("no subscriber matched")
                 time.sleep(0.01)

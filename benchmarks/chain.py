@@ -37,6 +37,17 @@ DriveCommand stamp (``actuator``: the write, the headline figure) and to that co
 arrival here (``received``). The bridge only writes on its own 100 Hz cycle, so up to
 10 ms of the ``actuator`` figure is the bridge's sampling, in either arbiter mode.
 
+**The floor.** Measured in the same run, next to damn's chain and through the same
+hub: the physics of the chain without damn, two raw zenoh-python hops and one fusion.
+A raw probe process publishes a payload of the size of the probe's encoded vote (its
+stamp and the float32 votes inside) at the same random instants; a raw relay process
+(callback -> ``queue.SimpleQueue`` -> a thread, as in ``benchmarks.bus_hop``: Zenoh is
+never called inside a Zenoh callback) runs one :func:`damn.fusion.fuse` of the
+arbiter's size (N votes x 51 bins) on it and publishes a payload of the size of an
+encoded DriveCommand (real-time priority, as damn's commands); a raw receiver process
+(the bridge's place) stamps each arrival. The floor's latency, vote stamp -> arrival
+at the receiver, is the counterpart of ``actuator`` (vote stamp -> the bridge's write).
+
 Behavior processes are started once and added as N grows (1 -> 10 -> 50); the arbiter
 is restarted for every (N, mode). CPU per process group comes from ``/proc``.
 """
@@ -44,11 +55,15 @@ is restarted for every (N, mode). CPU per process group comes from ``/proc``.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import json
 import os
 import random
 import signal
+import struct
 import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +72,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmarks import Children, Scale, children, cpu_seconds, free_port, latency_stats
+from benchmarks import Children, Scale, children, cpu_seconds, emit, free_port, latency_stats
 from damn.behavior import TurnBehavior
 from damn.spaces import bump
 
@@ -90,6 +105,11 @@ def arbiter_on_arrival(mode: str) -> bool:
 def bridge_on_arrival(mode: str) -> bool:
     return mode == "forward"
 
+
+FLOOR_NS = (1,)
+"""The N at which the floor (two raw hops and one fusion) is measured."""
+FLOOR_TARGET = 2.0
+"""Target: vote -> actuator p50, both on arrival, N = 1, at most this times the floor."""
 
 PROBE = "probe"
 SPEED_BEHAVIOR = "speed_limit"
@@ -402,6 +422,15 @@ class Recorder:
         ]
         self._voters: Any = self.session.declare_subscriber(f"{t.prefix}/votes/*/*", voter)
 
+    def listen(self, key: str) -> Any:
+        """Subscribe to ``key`` too, timestamping into a throw-away list (the caller
+        undeclares the returned subscriber)."""
+        sink: list[tuple[int, bytes]] = []
+        now = time.time_ns
+        return self.session.declare_subscriber(
+            key, lambda s: sink.append((now(), s.payload.to_bytes()))
+        )
+
     def stop_watching_voters(self) -> None:
         if self._voters is not None:
             self._voters.undeclare()
@@ -438,6 +467,206 @@ def decode_probe(raw: list[tuple[int, bytes]]) -> list[Change]:
     return out
 
 
+# --------------------------------------------------------------------------- the floor
+
+FLOOR_VOTE = f"{NS}/floor/vote"
+FLOOR_CMD = f"{NS}/floor/cmd"
+_STAMP = struct.Struct("<q")
+_CMD = struct.Struct("<qd")
+
+
+def _probe_vote_size() -> int:
+    """Bytes of the damn probe's encoded vote (the floor's payloads have this size)."""
+    from damn.messages import Pose2D, SpaceSpec, TurnVotes, VoteHeader, encode, pack_f32
+
+    msg = TurnVotes(
+        header=VoteHeader(
+            source=PROBE, seq=1, stamp_ns=time.time_ns(), pose=Pose2D(x=0.0, y=0.0, theta=0.0)
+        ),
+        space=SpaceSpec(kind="curvature", lo=-MAX_CURVATURE, hi=MAX_CURVATURE, n=BINS),
+        votes=pack_f32(np.zeros(BINS)),
+    )
+    return len(encode(msg))
+
+
+def _drive_command_size() -> int:
+    from damn.messages import DriveCommand, encode
+
+    cmd = DriveCommand(
+        source="drive",
+        seq=1,
+        stamp_ns=time.time_ns(),
+        curvature=0.0125,
+        speed=1.0,
+        instance="host:12345",
+    )
+    return len(encode(cmd))
+
+
+def _floor_session(port: int) -> Any:
+    import zenoh
+
+    from damn.settings import ZenohSettings
+    from damn.transport.zenoh_session import make_config
+
+    return zenoh.open(make_config(ZenohSettings.loopback(port)))
+
+
+def _until_stdin_closes() -> None:
+    sys.stdout.write("ready\n")
+    sys.stdout.flush()
+    sys.stdin.buffer.read()
+
+
+def floor_probe(port: int, seed: int) -> None:
+    """Publish a vote-sized payload (stamp, then the float32 votes) at the probe's
+    random instants, cycling through the probe's levels, until stdin closes."""
+    import zenoh
+
+    from damn.spaces import curvature_space
+
+    session = _floor_session(port)
+    pub = session.declare_publisher(FLOOR_VOTE, congestion_control=zenoh.CongestionControl.DROP)
+    space = curvature_space(BINS, MAX_CURVATURE)
+    size = _probe_vote_size()
+    shapes = [bump(space, v, PROBE_WIDTH).astype("<f4").tobytes() for v in LEVELS]
+    rng = random.Random(seed)
+    stop = threading.Event()
+
+    def loop() -> None:
+        k = 0
+        while not stop.wait(rng.uniform(*INTERVAL_S)):
+            body = shapes[k % len(shapes)]
+            k += 1
+            pad = bytes(size - _STAMP.size - len(body))
+            pub.put(_STAMP.pack(time.time_ns()) + body + pad)
+
+    t = threading.Thread(target=loop, name="probe", daemon=True)
+    t.start()
+    _until_stdin_closes()
+    stop.set()
+    t.join(timeout=2)
+    pub.undeclare()
+    session.close()
+
+
+def floor_relay(port: int, n: int) -> None:
+    """Receive a vote, fuse it with n - 1 fixed ones (the arbiter's size), publish a
+    DriveCommand-sized payload carrying the vote's stamp and the fused curvature."""
+    import queue
+
+    import zenoh
+
+    from damn.fusion import fuse
+    from damn.spaces import curvature_space
+
+    session = _floor_session(port)
+    pub = session.declare_publisher(
+        FLOOR_CMD,
+        congestion_control=zenoh.CongestionControl.DROP,
+        priority=zenoh.Priority.REAL_TIME,
+    )
+    space = curvature_space(BINS, MAX_CURVATURE)
+    background = np.array(
+        [bump(space, background_desired(i), BG_WIDTH) for i in range(1, n)], dtype=np.float64
+    ).reshape(n - 1, BINS)
+    weights = np.array([float(max(1, n - 1))] + [1.0] * (n - 1))
+    pad = bytes(max(0, _drive_command_size() - _CMD.size))
+    q: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+
+    def relay() -> None:
+        while (data := q.get()) is not None:
+            (stamp,) = _STAMP.unpack_from(data, 0)
+            votes = np.frombuffer(data, "<f4", count=BINS, offset=_STAMP.size)
+            matrix = np.vstack([votes.astype(np.float64)[None, :], background])
+            result = fuse(space, matrix, weights)
+            pub.put(_CMD.pack(stamp, result.command) + pad)
+
+    t = threading.Thread(target=relay, name="relay", daemon=True)
+    t.start()
+    sub = session.declare_subscriber(FLOOR_VOTE, lambda s: q.put(s.payload.to_bytes()))
+    _until_stdin_closes()
+    sub.undeclare()
+    q.put(None)
+    t.join(timeout=2)
+    pub.undeclare()
+    session.close()
+
+
+def floor_recv(port: int) -> None:
+    """Stamp every command's arrival; on stdin close, print [(vote stamp, arrival)]."""
+    session = _floor_session(port)
+    got: list[tuple[int, int]] = []
+    now = time.time_ns
+
+    def on_cmd(s: Any) -> None:
+        got.append((_STAMP.unpack_from(s.payload.to_bytes(), 0)[0], now()))
+
+    sub = session.declare_subscriber(FLOOR_CMD, on_cmd)
+    _until_stdin_closes()
+    sub.undeclare()
+    session.close()
+    emit({"samples": got})
+
+
+def floor_main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.chain")
+    ap.add_argument("role", choices=["floor-probe", "floor-relay", "floor-recv"])
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--n", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1)
+    a = ap.parse_args(argv)
+    if a.role == "floor-probe":
+        floor_probe(a.port, a.seed)
+    elif a.role == "floor-relay":
+        floor_relay(a.port, a.n)
+    else:
+        floor_recv(a.port)
+
+
+def measure_floor(
+    kids: Children, port: int, n: int, window_s: float, hub: Any = None
+) -> dict[str, Any]:
+    """The floor for N behaviors: one window of raw probe -> relay (fuse) -> receiver.
+
+    ``hub`` (the chain's :class:`Recorder`) also subscribes to the floor's vote and
+    command, as it does to damn's probe votes, ``cmd/drive`` and ``hw/vehicle/cmd``,
+    so the floor's publishers send to the same number of subscribers as damn's.
+    """
+    listening = [] if hub is None else [hub.listen(FLOOR_VOTE), hub.listen(FLOOR_CMD)]
+    args = ["-m", "benchmarks.chain"]
+    recv = kids.spawn(
+        "chain-floor-recv", [*args, "floor-recv", "--port", str(port)], stdin_pipe=True
+    )
+    relay = kids.spawn(
+        f"chain-floor-relay-{n}",
+        [*args, "floor-relay", "--port", str(port), "--n", str(n)],
+        stdin_pipe=True,
+    )
+    probe = kids.spawn(
+        "chain-floor-probe", [*args, "floor-probe", "--port", str(port)], stdin_pipe=True
+    )
+    try:
+        for p in (recv, relay, probe):
+            kids.wait_ready(p)
+        time.sleep(1.0)  # declarations propagate, the first samples warm up
+        w0 = time.time_ns()
+        time.sleep(window_s)
+        w1 = time.time_ns()
+        kids.stop(probe)
+        time.sleep(0.3)
+        got = kids.result(recv, timeout=30)["samples"]
+    finally:
+        for p in (probe, relay, recv):
+            kids.stop(p)
+        for sub in listening:
+            sub.undeclare()
+    lat = [arrival - stamp for stamp, arrival in got if w0 <= stamp < w1]
+    return {"n_behaviors": n, "changes": len(lat), "actuator": stage_stats(lat)}
+
+
 # --------------------------------------------------------------------------- orchestration
 
 
@@ -460,16 +689,12 @@ def stop_all(kids: Children, procs: list[subprocess.Popen[bytes]], grace: float 
     """SIGTERM every process first, then wait for each (SIGKILL after ``grace``), reap."""
     for p in procs:
         if p.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
     end = time.monotonic() + grace
     for p in procs:
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             p.wait(timeout=max(0.05, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
         kids.kill(p)
 
 
@@ -480,6 +705,7 @@ class Chain:
         from damn.settings import ZenohSettings
 
         self.kids = kids
+        self.port = port
         self.rec = Recorder(port)
         self.env = {
             "DAMN_ZENOH": ZenohSettings.loopback(port).to_env(),
@@ -492,17 +718,15 @@ class Chain:
 
     def _start_bridge(self, mode: str) -> subprocess.Popen[bytes]:
         self.bridge_mode = bridge_on_arrival(mode)
-        return self.kids.spawn(
-            f"chain-bridge-{mode}",
-            _damn_run("bridges.vehicle:VehicleBridge", "bridge", bridge_params(mode)),
-            env=self.env,
+        return self._node(
+            f"chain-bridge-{mode}", "bridges.vehicle:VehicleBridge", "bridge", bridge_params(mode)
         )
 
     def use_bridge(self, mode: str) -> None:
         """Restart the bridge if ``mode`` wants the other bridge setting."""
         if self.bridge_mode == bridge_on_arrival(mode):
             return
-        stop_all(self.kids, self.fixed[:1])
+        self._stop(self.fixed[:1])
         mark = len(self.rec.act)
         self.fixed[0] = self._start_bridge(mode)
         _wait(lambda: len(self.rec.act) > mark, 30, "bridge commands", self.fixed)
@@ -511,24 +735,18 @@ class Chain:
         """The bridge, the speed behavior and the probe."""
         self.fixed.append(self._start_bridge("rate"))
         self.fixed.append(
-            self.kids.spawn(
+            self._node(
                 "chain-speed",
-                _damn_run(
-                    "behaviors.scripted:FixedSpeed",
-                    SPEED_BEHAVIOR,
-                    {"max_accepted": SPEED, "rate_hz": BG_RATE_HZ},
-                ),
-                env=self.env,
+                "behaviors.scripted:FixedSpeed",
+                SPEED_BEHAVIOR,
+                {"max_accepted": SPEED, "rate_hz": BG_RATE_HZ},
             )
         )
-        self.behaviors[PROBE] = self.kids.spawn(
+        self.behaviors[PROBE] = self._node(
             "chain-probe",
-            _damn_run(
-                "benchmarks.chain:Probe",
-                PROBE,
-                {"bins": BINS, "max_curvature": MAX_CURVATURE, "seed": 1},
-            ),
-            env=self.env,
+            "benchmarks.chain:Probe",
+            PROBE,
+            {"bins": BINS, "max_curvature": MAX_CURVATURE, "seed": 1},
         )
         self._wait_voters({PROBE, SPEED_BEHAVIOR})
         _wait(lambda: len(self.rec.act) > 0, 30, "bridge commands", self.fixed)
@@ -545,8 +763,8 @@ class Chain:
                 "width": BG_WIDTH,
                 "rate_hz": BG_RATE_HZ,
             }
-            self.behaviors[name] = self.kids.spawn(
-                f"chain-{name}", _damn_run("behaviors.scripted:Bump", name, params), env=self.env
+            self.behaviors[name] = self._node(
+                f"chain-{name}", "behaviors.scripted:Bump", name, params
             )
         self._wait_voters({PROBE, SPEED_BEHAVIOR, *background_names(n)})
 
@@ -562,10 +780,11 @@ class Chain:
         """One arbiter in ``mode`` over the current N behaviors; one window."""
         decoder = Decoder(expected_curvatures(n))
         self.use_bridge(mode)
-        arb = self.kids.spawn(
+        arb = self._node(
             f"chain-arbiter-{n}-{mode}",
-            _damn_run("damn.arbiter:ArbiterNode", "drive", arbiter_params(n, mode)),
-            env=self.env,
+            "damn.arbiter:ArbiterNode",
+            "drive",
+            arbiter_params(n, mode),
         )
         try:
             mark, mark_drive = len(self.rec.act), len(self.rec.drive)
@@ -579,12 +798,7 @@ class Chain:
 
             _wait(flowing, 30, f"fused commands at the actuator (N={n}, {mode})", [arb])
             time.sleep(0.3)
-            procs = {
-                "arbiter": [arb.pid],
-                "bridge": [self.fixed[0].pid],
-                "behaviors": [p.pid for p in self.behaviors.values()] + [self.fixed[1].pid],
-                "bench": [os.getpid()],
-            }
+            procs = self._cpu_procs(arb)
             cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in procs.items()}
             i_act, i_drive, i_probe = len(self.rec.act), len(self.rec.drive), len(self.rec.probe)
             w0 = time.time_ns()
@@ -596,7 +810,7 @@ class Chain:
             drive_raw = self.rec.drive[max(0, i_drive - 50) :]
             probe_raw = self.rec.probe[max(0, i_probe - 5) :]
         finally:
-            stop_all(self.kids, [arb])
+            self._stop([arb])
         act = decode_cmds(act_raw, decoder)
         drive = decode_cmds(drive_raw, decoder)
         result = window_result(
@@ -606,13 +820,109 @@ class Chain:
         return result
 
     def close(self) -> None:
-        stop_all(self.kids, [*self.behaviors.values(), *self.fixed])
+        self._stop([*self.behaviors.values(), *self.fixed])
         self.rec.close()
+
+    # One process per node; :class:`GroupChain` runs them as nodes of one process.
+
+    def _node(self, label: str, entry: str, name: str, params: dict[str, Any]) -> Any:
+        return self.kids.spawn(label, _damn_run(entry, name, params), env=self.env)
+
+    def _stop(self, nodes: list[Any]) -> None:
+        stop_all(self.kids, nodes)
+
+    def _cpu_procs(self, arb: Any) -> dict[str, list[int]]:
+        return {
+            "arbiter": [arb.pid],
+            "bridge": [self.fixed[0].pid],
+            "behaviors": [p.pid for p in self.behaviors.values()] + [self.fixed[1].pid],
+            "bench": [os.getpid()],
+        }
+
+
+class _GroupProcess:
+    """The bench's ``python -m damn.group chain``: nodes started and stopped through its
+    stdin, their ends read from its stdout (damn.group's protocol)."""
+
+    def __init__(self, kids: Children, env: dict[str, str]) -> None:
+        self.kids = kids
+        self.proc = kids.spawn(
+            "chain-group", ["-m", "damn.group", "chain"], env=env, stdin_pipe=True
+        )
+        self.exited: dict[str, int] = {}
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        from damn.group import EVENT
+
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            text = line.decode(errors="replace")
+            if text.startswith(EVENT):
+                ev = json.loads(text[len(EVENT) :])
+                if ev["event"] == "exited":
+                    self.exited[ev["name"]] = int(ev["code"])
+
+    def send(self, request: dict[str, Any]) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write((json.dumps(request) + "\n").encode())
+        self.proc.stdin.flush()
+
+
+class _Member:
+    """A node of the group process, with the part of ``Popen`` the chain uses."""
+
+    def __init__(self, group: _GroupProcess, name: str) -> None:
+        self.group, self.name = group, name
+        self.pid = group.proc.pid
+        self.args = f"group node {name}"
+
+    def poll(self) -> int | None:
+        code = self.group.proc.poll()
+        return code if code is not None else self.group.exited.get(self.name)
+
+    @property
+    def returncode(self) -> int | None:
+        return self.poll()
+
+
+class GroupChain(Chain):
+    """The same chain with every damn node (probe, behaviors, arbiter, bridge) in one
+    group process on one Zenoh session (issue #16); the recorder is this process."""
+
+    def __init__(self, kids: Children, port: int) -> None:
+        super().__init__(kids, port)
+        self.group = _GroupProcess(kids, self.env)
+
+    def _node(self, label: str, entry: str, name: str, params: dict[str, Any]) -> Any:
+        self.group.exited.pop(name, None)
+        self.group.send({"op": "start", "name": name, "entry": entry, "params": params})
+        return _Member(self.group, name)
+
+    def _stop(self, nodes: list[Any]) -> None:
+        for m in nodes:
+            self.group.send({"op": "stop", "name": m.name})
+        _wait(
+            lambda: all(m.name in self.group.exited for m in nodes),
+            30,
+            "the group's nodes to stop",
+            [self.group.proc],
+        )
+
+    def _cpu_procs(self, arb: Any) -> dict[str, list[int]]:
+        return {"group": [self.group.proc.pid], "bench": [os.getpid()]}
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            stop_all(self.kids, [self.group.proc])
 
 
 def run(scale: Scale, out: Path) -> dict[str, Any]:
     cs = CHAIN_SCALES[scale.name]
     runs: list[dict[str, Any]] = []
+    floors: list[dict[str, Any]] = []
     t0 = time.monotonic()
     with children(out / "logs") as kids:
         chain = Chain(kids, free_port())
@@ -622,14 +932,23 @@ def run(scale: Scale, out: Path) -> dict[str, Any]:
                 t = time.monotonic()
                 chain.grow(n)
                 grow_s = time.monotonic() - t
+                if n in FLOOR_NS:
+                    floors.append(measure_floor(kids, chain.port, n, cs.window_s, chain.rec))
                 for mode in MODES:
                     r = chain.measure(n, mode, cs.window_s)
                     r["spawn_s"] = grow_s
                     runs.append(r)
         finally:
             chain.close()
+    for r in runs:
+        floor = next((f for f in floors if f["n_behaviors"] == r["n_behaviors"]), None)
+        if floor is not None and floor["actuator"].get("n") and r["actuator"].get("n"):
+            r["floor_ratio"] = {
+                k: r["actuator"][k] / floor["actuator"][k] for k in ("p50_ms", "p99_ms")
+            }
     result: dict[str, Any] = {
         "runs": runs,
+        "floor": floors,
         "config": {
             "bins": BINS,
             "arbiter_rate_hz": ARBITER_RATE_HZ,
@@ -675,6 +994,10 @@ def _ms(s: dict[str, Any], key: str) -> str:
     return f"{s[key]:.1f}" if s.get("n") else "-"
 
 
+def _ms2(s: dict[str, Any], key: str) -> str:
+    return f"{s[key]:.2f}" if s.get("n") else "-"
+
+
 def markdown(result: dict[str, Any]) -> list[str]:
     c = result["config"]
     lines = [
@@ -708,4 +1031,52 @@ def markdown(result: dict[str, Any]) -> list[str]:
         f"Commands whose curvature matched no probe level: {unknown}.",
         "",
     ]
+    floors = result.get("floor", [])
+    if floors:
+        lines += [
+            "The floor, in the same run: two raw zenoh-python hops and one `fuse` of the "
+            "arbiter's size (raw probe -> raw relay -> raw receiver, same hub, same "
+            "payload sizes), vote stamp -> arrival at the receiver, ms; and damn's vote -> "
+            "actuator write against it:",
+            "",
+            "| N | floor changes | floor p50 | floor p99 | arbiter | damn p50 | damn p99 | "
+            "damn/floor p50 | damn/floor p99 |",
+            "|---:|---:|---:|---:|---|---:|---:|---:|---:|",
+        ]
+        for f in floors:
+            fa = f["actuator"]
+            for r in result["runs"]:
+                if r["n_behaviors"] != f["n_behaviors"]:
+                    continue
+                ratio = r.get("floor_ratio", {})
+                lines.append(
+                    f"| {f['n_behaviors']} | {f['changes']} | {_ms2(fa, 'p50_ms')} | "
+                    f"{_ms2(fa, 'p99_ms')} | {MODE_TITLES[r['mode']]} | "
+                    f"{_ms2(r['actuator'], 'p50_ms')} | {_ms2(r['actuator'], 'p99_ms')} | "
+                    f"{ratio.get('p50_ms', float('nan')):.2f} | "
+                    f"{ratio.get('p99_ms', float('nan')):.2f} |"
+                )
+        lines.append("")
     return lines
+
+
+def target_rows(result: dict[str, Any]) -> list[tuple[str, str, str]]:
+    """The chain's row of the results' Targets table: (figure, measured, target)."""
+    rows = []
+    for r in result.get("runs", []):
+        if r["mode"] == "forward" and r["n_behaviors"] == 1 and "floor_ratio" in r:
+            ratio = r["floor_ratio"]["p50_ms"]
+            floor = next(f for f in result["floor"] if f["n_behaviors"] == 1)
+            rows.append(
+                (
+                    "vote -> actuator p50 damn/floor, N = 1, arbiter and bridge on arrival",
+                    f"{ratio:.2f}x (damn {r['actuator']['p50_ms']:.2f} ms, "
+                    f"floor {floor['actuator']['p50_ms']:.2f} ms)",
+                    f"<= {FLOOR_TARGET:g}x: {'met' if ratio <= FLOOR_TARGET else 'missed'}",
+                )
+            )
+    return rows
+
+
+if __name__ == "__main__":
+    floor_main()

@@ -1,10 +1,12 @@
 """Fusion and arbiter-cycle cost, in-process (no transport).
 
 - ``fuse``: :func:`damn.fusion.fuse` (weighted sum -> smoothing -> sub-bin peak) and
-  ``weighted_sum``: :func:`damn.fusion.weighted_sum` alone, for N behaviors x K bins.
-- ``fuse_prototype``: the same computation with the changes docs/performance.md
-  suggests for :mod:`damn.fusion` (a benchmark-side prototype, not used by damn; its
-  results are compared with ``fuse`` and the comparison is recorded).
+  ``weighted_sum``: :func:`damn.fusion.weighted_sum` alone, for N behaviors x K bins;
+- ``fuse_valid``: :meth:`damn.fusion.Fuser.fuse_valid`, what the turn arbiter calls every
+  cycle (the same computation without the input checks, done on receipt);
+- ``matmul``: the baseline, a single ``w @ v`` of the same size (an (N,) float64 weight
+  vector times the (N, K) float64 votes, NumPy's BLAS), timed the same way in the same
+  run; ``ratio`` is ``fuse`` / ``matmul`` per size.
 - ``arbiter_cycle``: what the turn arbiter does per cycle with N behaviors: decode N
   encoded TurnVotes (msgspec + value checks), offer them to a
   :class:`~damn.arbiter.TurnCore`, ``cycle()`` (validity -> fusion -> report), and
@@ -14,13 +16,14 @@ Timing: a calibration call picks a loop count so one repeat lasts about
 ``scale.fusion_target_s``; the repeats of all cases are *interleaved* (round r times
 every case once), so a burst of noise on this VM spoils one repeat of several cases
 rather than every repeat of one case. Per call, best and median over the repeats, in
-microseconds. Target: 32 behaviors x 201 bins fused in < 50 µs (median).
+microseconds. Target: 32 behaviors x 201 bins fused in at most 10x a single ``w @ v``
+of the same size (medians of the same run).
 """
 
 from __future__ import annotations
 
 import functools
-import math
+import operator
 import statistics
 import time
 import timeit
@@ -35,8 +38,9 @@ from benchmarks import Scale
 
 NS_BEHAVIORS = (2, 8, 32, 128)
 KS_BINS = (51, 201, 1001)
-TARGET_US = 50.0
+TARGET_RATIO = 10.0  # fuse / a single w @ v of the same size, same run (issue #16)
 TARGET_N, TARGET_K = 32, 201
+TABLES = ("fuse", "fuse_valid", "weighted_sum", "matmul")
 
 Job = Callable[[], object]
 
@@ -70,103 +74,41 @@ def vote_curves(rng: np.random.Generator, n: int, k: int) -> NDArray[np.float64]
     return np.clip(out, -1.0, 1.0)
 
 
-# --------------------------------------------------------------------------- prototype
-
-
-@functools.lru_cache(maxsize=64)
-def _kernel(sigma_bins: float) -> NDArray[np.float64]:
-    from damn.fusion import _gaussian_kernel
-
-    k = _gaussian_kernel(sigma_bins)
-    k.flags.writeable = False
-    return k
-
-
-def fuse_prototype(
-    space: Any, votes: Any, weights: Any, sigma_bins: float = 1.0
-) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float]:
-    """damn.fusion.fuse with the suggested changes: (weighted, smoothed, peak bin, command).
-
-    Same checks and arithmetic; differences: ndarray methods instead of ``np.all``
-    wrappers, no row copy when every weight is positive, the finiteness of the votes
-    checked on the (K,) result first (a full check only if that is not finite), the
-    Gaussian kernel cached per sigma, edge padding by ``np.concatenate`` instead of
-    ``np.pad``, no second finiteness check of the curve, and the command computed
-    without building ``space.values``.
-    """
-    from damn.fusion import NoValidVotes
-
-    v = np.asarray(votes, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != space.n or w.shape != (v.shape[0],):
-        raise ValueError(f"votes {v.shape} / weights {w.shape} do not match (N, {space.n})")
-    if not np.isfinite(w).all() or (w < 0.0).any():
-        raise ValueError("weights must be finite and >= 0")
-    positive = w > 0.0
-    if positive.all():
-        sel, wp = v, w
-    else:
-        rows = np.flatnonzero(positive)
-        if rows.size == 0:
-            raise NoValidVotes("no behavior has a positive weight; nothing to fuse")
-        sel, wp = v[rows], w[rows]
-    wp = wp / wp.max()
-    weighted = (wp[:, None] / wp.sum() * sel).sum(axis=0)
-    if not math.isfinite(float(weighted.sum())) and not np.isfinite(sel).all():
-        raise ValueError("votes must be finite")
-    kernel = _kernel(float(sigma_bins))
-    r = (kernel.size - 1) // 2
-    padded = np.concatenate((np.full(r, weighted[0]), weighted, np.full(r, weighted[-1])))
-    smoothed = np.convolve(padded, kernel, mode="valid")
-    i = int(smoothed.argmax())
-    pos = float(i)
-    if 0 < i < smoothed.size - 1:
-        a, b, c = float(smoothed[i - 1]), float(smoothed[i]), float(smoothed[i + 1])
-        d = a - 2.0 * b + c
-        if d != 0.0:
-            pos = i + min(max(0.5 * (a - c) / d, -0.5), 0.5)
-    last = space.n - 1
-    command = space.hi if pos == last else space.lo + (space.hi - space.lo) * (pos / last)
-    return weighted, smoothed, i, float(command)
-
-
-def _prototype_matches(space: Any, votes: Any, weights: Any) -> bool:
-    from damn.fusion import fuse
-
-    ref = fuse(space, votes, weights)
-    w, s, i, cmd = fuse_prototype(space, votes, weights)
-    return bool(
-        np.allclose(ref.weighted, w, rtol=1e-12, atol=1e-12)
-        and np.allclose(ref.smoothed, s, rtol=1e-12, atol=1e-12)
-        and ref.peak_index == i
-        and math.isclose(ref.command, cmd, rel_tol=1e-9, abs_tol=1e-12)
-    )
-
-
 # --------------------------------------------------------------------------- tables
 
 
 def fusion_table(scale: Scale) -> dict[str, Any]:
-    from damn.fusion import fuse, weighted_sum
+    from damn.fusion import Fuser, fuse, weighted_sum
     from damn.spaces import curvature_space
 
     rng = np.random.default_rng(1)
     jobs: dict[tuple[str, int, int], Job] = {}
-    matches = True
     for k in KS_BINS:
         space = curvature_space(k)
+        fuser = Fuser(space)
         for n in NS_BEHAVIORS:
             v = vote_curves(rng, n, k)
             w = rng.uniform(0.5, 2.0, size=n)
             jobs[("fuse", n, k)] = functools.partial(fuse, space, v, w)
+            jobs[("fuse_valid", n, k)] = functools.partial(fuser.fuse_valid, v, w)
             jobs[("weighted_sum", n, k)] = functools.partial(weighted_sum, v, w)
-            jobs[("fuse_prototype", n, k)] = functools.partial(fuse_prototype, space, v, w)
-            matches = matches and _prototype_matches(space, v, w)
+            jobs[("matmul", n, k)] = functools.partial(operator.matmul, w, v)
     timed = time_jobs(jobs, scale.fusion_target_s, scale.fusion_repeats)
-    out: dict[str, Any] = {"fuse": [], "weighted_sum": [], "fuse_prototype": []}
+    out: dict[str, Any] = {fn: [] for fn in TABLES}
     for (fn, n, k), t in timed.items():
         out[fn].append({"n": n, "k": k, **t})
-    out["prototype_matches_fuse"] = matches
+    out["ratio"] = [
+        {
+            "n": n,
+            "k": k,
+            "fuse_over_matmul": timed[("fuse", n, k)]["median_us"]
+            / timed[("matmul", n, k)]["median_us"],
+            "fuse_valid_over_matmul": timed[("fuse_valid", n, k)]["median_us"]
+            / timed[("matmul", n, k)]["median_us"],
+        }
+        for k in KS_BINS
+        for n in NS_BEHAVIORS
+    ]
     return out
 
 
@@ -210,7 +152,8 @@ def arbiter_cycle_table(scale: Scale) -> list[dict[str, Any]]:
             for m in msgs:
                 core.offer(m, now)
             report = core.cycle(now, pose).report
-            assert report.status == "ok" and len(report.behaviors) == n
+            assert report.status == "ok"
+            assert len(report.behaviors) == n
             sizes[(n, k)] = len(report_codec.encode(report))
 
             def decode(p: list[bytes] = payloads) -> None:
@@ -234,7 +177,8 @@ def arbiter_cycle_table(scale: Scale) -> list[dict[str, Any]]:
                     c.offer(dec(data), now)
                 report_codec.encode(c.cycle(now, pose).report)
 
-            for stage, fn in zip(stages, (decode, offer, cycle, encode, total), strict=True):
+            fns: tuple[Job, ...] = (decode, offer, cycle, encode, total)
+            for stage, fn in zip(stages, fns, strict=True):
                 jobs[(stage, n, k)] = fn
     timed = time_jobs(jobs, scale.fusion_target_s, scale.fusion_repeats)
     rows: list[dict[str, Any]] = []
@@ -251,19 +195,27 @@ def arbiter_cycle_table(scale: Scale) -> list[dict[str, Any]]:
 def run(scale: Scale, out: Path) -> dict[str, Any]:
     fusion = fusion_table(scale)
     cycle = arbiter_cycle_table(scale)
-    hit = next(r for r in fusion["fuse"] if r["n"] == TARGET_N and r["k"] == TARGET_K)
-    proto = next(r for r in fusion["fuse_prototype"] if r["n"] == TARGET_N and r["k"] == TARGET_K)
+
+    def at(table: str) -> dict[str, Any]:
+        return next(r for r in fusion[table] if r["n"] == TARGET_N and r["k"] == TARGET_K)
+
+    hit, base = at("fuse"), at("matmul")
+    ratio = hit["median_us"] / base["median_us"]
     result: dict[str, Any] = {
         **fusion,
         "arbiter_cycle": cycle,
         "target": {
-            "what": f"fuse {TARGET_N} behaviors x {TARGET_K} bins < {TARGET_US:.0f} µs",
-            "limit_us": TARGET_US,
+            "what": (
+                f"fuse {TARGET_N} behaviors x {TARGET_K} bins <= {TARGET_RATIO:.0f}x "
+                "a single w @ v of the same size"
+            ),
+            "limit_ratio": TARGET_RATIO,
+            "ratio": ratio,
             "measured_us": hit["median_us"],
             "best_us": hit["best_us"],
-            "met": hit["median_us"] < TARGET_US,
-            "prototype_us": proto["median_us"],
-            "prototype_met": proto["median_us"] < TARGET_US,
+            "matmul_us": base["median_us"],
+            "fuse_valid_us": at("fuse_valid")["median_us"],
+            "met": ratio <= TARGET_RATIO,
         },
     }
     result["plots"] = plot(result, out)
@@ -279,7 +231,7 @@ def plot(result: dict[str, Any], out: Path) -> list[str]:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     ax = axes[0]
     for ci, k in enumerate(KS_BINS):
-        for fn, style in (("fuse", "-o"), ("weighted_sum", "--x"), ("fuse_prototype", ":^")):
+        for fn, style in (("fuse", "-o"), ("weighted_sum", "--x"), ("matmul", ":^")):
             pts = [r for r in result[fn] if r["k"] == k]
             ax.plot(
                 [r["n"] for r in pts],
@@ -288,12 +240,11 @@ def plot(result: dict[str, Any], out: Path) -> list[str]:
                 color=f"C{ci}",
                 label=f"{fn} K={k}",
             )
-    ax.axhline(TARGET_US, color="red", lw=0.8, ls=":", label=f"target {TARGET_US:.0f} µs")
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xlabel("behaviors N")
     ax.set_ylabel("µs per call (median)")
-    ax.set_title("fusion cost")
+    ax.set_title(f"fusion cost (matmul: a single w @ v; target fuse <= {TARGET_RATIO:.0f}x it)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     ax = axes[1]
@@ -318,8 +269,14 @@ def markdown(result: dict[str, Any]) -> list[str]:
     lines = ["## Fusion cost (in-process, µs per call, median of repeats)", ""]
     head = "| N \\ K | " + " | ".join(str(k) for k in KS_BINS) + " |"
     sep = "|---|" + "---:|" * len(KS_BINS)
-    for fn in ("fuse", "weighted_sum", "fuse_prototype"):
-        lines += [f"`{fn}`:", "", head, sep]
+    titles = {
+        "fuse": "`fuse`",
+        "fuse_valid": "`Fuser.fuse_valid` (the arbiter's call: no input checks)",
+        "weighted_sum": "`weighted_sum`",
+        "matmul": "baseline, a single `w @ v` of the same size",
+    }
+    for fn in TABLES:
+        lines += [f"{titles[fn]}:", "", head, sep]
         for n in NS_BEHAVIORS:
             cells = [
                 f"{next(r for r in result[fn] if r['n'] == n and r['k'] == k)['median_us']:.1f}"
@@ -327,13 +284,19 @@ def markdown(result: dict[str, Any]) -> list[str]:
             ]
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += ["`fuse` / `w @ v` (same run):", "", head, sep]
+    for n in NS_BEHAVIORS:
+        cells = [
+            f"{next(r for r in result['ratio'] if r['n'] == n and r['k'] == k)['fuse_over_matmul']:.1f}x"
+            for k in KS_BINS
+        ]
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
     t = result["target"]
     lines += [
-        f"Target: {t['what']}: measured {t['measured_us']:.1f} µs median "
-        f"(best {t['best_us']:.1f} µs) -> "
-        f"**{'met' if t['met'] else 'missed'}**; `fuse_prototype` (suggested changes, "
-        f"{'same' if result['prototype_matches_fuse'] else 'DIFFERENT'} results): "
-        f"{t['prototype_us']:.1f} µs -> {'met' if t['prototype_met'] else 'missed'}.",
+        "",
+        f"Target: {t['what']}: `fuse` {t['measured_us']:.1f} µs median (best "
+        f"{t['best_us']:.1f} µs), `w @ v` {t['matmul_us']:.1f} µs -> {t['ratio']:.1f}x -> "
+        f"**{'met' if t['met'] else 'missed'}** (`fuse_valid` {t['fuse_valid_us']:.1f} µs).",
         "",
         "Arbiter cycle (decode N votes -> offer -> cycle -> encode report), µs:",
         "",

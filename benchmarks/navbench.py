@@ -63,9 +63,11 @@ from damn.bridge import VehicleBridge
 from damn.clock import NS, ManualClock
 from damn.demo import MissionMonitor, build_demo_deployment, summarize
 from damn.deploy import Deployment, ProcessSpec, add_project_paths
-from damn.messages import ArbiterReport, SimStatus
+from damn.messages import ArbiterReport, ModeState, SimStatus
+from damn.modes import ModeManager
 from damn.node import Node, make_node
 from damn.pantilt import PanTiltBridge
+from damn.sim.generate import HARD_KINDS
 from damn.sim.node import SimNode
 from damn.sim.world import SCENARIO_KINDS, Scenario, load_scenario
 from damn.testing import Lockstep
@@ -106,7 +108,7 @@ def _nodes(
     dt: float,
     disable: Sequence[str] = (),
     params: Mapping[str, Mapping[str, Any]] | None = None,
-) -> tuple[SimNode, VehicleBridge, ArbiterNode, list[Behavior[Any]]]:
+) -> tuple[SimNode, VehicleBridge, ArbiterNode, list[Behavior[Any]], ModeManager | None]:
     names = {p.name for p in dep.process}
     unknown = (set(disable) | set(params or {})) - names
     if unknown:
@@ -114,6 +116,7 @@ def _nodes(
     sim: SimNode | None = None
     bridge: VehicleBridge | None = None
     arbiter: ArbiterNode | None = None
+    modes: ModeManager | None = None
     behaviors: list[Behavior[Any]] = []
     for spec in dep.process:
         if not spec.enabled or spec.name in disable:
@@ -131,10 +134,12 @@ def _nodes(
             arbiter = _only(arbiter, node, "arbiter")
         elif isinstance(node, Behavior):
             behaviors.append(node)
+        elif isinstance(node, ModeManager):
+            modes = _only(modes, node, "mode manager")
         else:
             raise ValueError(
                 f"process {spec.name!r} ({spec.entry}) is a {node.role}; the lockstep runner "
-                "runs a simulator, a bridge, one arbiter and behaviors only"
+                "runs a simulator, a bridge, one arbiter, a mode manager and behaviors only"
             )
     if sim is None or bridge is None or arbiter is None:
         raise ValueError(f"{dep.name}: needs a simulator, a vehicle bridge and an arbiter")
@@ -144,7 +149,7 @@ def _nodes(
         raise ValueError(f"arbiter {arbiter.name!r} must publish cmd/drive (it feeds the bridge)")
     if arbiter.on_arrival:
         raise ValueError(f"arbiter {arbiter.name!r}: on_arrival cycling is not modelled")
-    return sim, bridge, arbiter, behaviors
+    return sim, bridge, arbiter, behaviors, modes
 
 
 def _drives(node: ArbiterNode) -> bool:
@@ -241,13 +246,13 @@ def run_lockstep(
     dep = build_demo_deployment(
         path, scenario=scenario, seed=seed, speedup=1.0, strategy=turn_strategy
     )
-    sim, bridge, arbiter, behaviors = _nodes(dep, interpolate, dt, disable, params)
+    sim, bridge, arbiter, behaviors, modes = _nodes(dep, interpolate, dt, disable, params)
     if (strategy == "path") != any(isinstance(c, PathCore) for c in arbiter.cores):
         raise ValueError(f"strategy {strategy!r} does not match {path.name}'s arbiter")
 
     async def go() -> tuple[_Outcome, int]:
         async with Lockstep(ManualClock(EPOCH_NS)) as ls:
-            outcome = await _run(sim, bridge, arbiter, behaviors, ls, limit, phase_seed)
+            outcome = await _run(sim, bridge, arbiter, behaviors, modes, ls, limit, phase_seed)
             bad = sum(sum(n.stats.decode_errors.values()) for n in ls.nodes)
             return outcome, bad
 
@@ -255,7 +260,8 @@ def run_lockstep(
     with asyncio.Runner(loop_factory=asyncio.SelectorEventLoop) as runner:
         monitor, bad_messages = runner.run(go())
     reason = monitor.reason
-    summary = summarize(monitor.monitor, reason, scenario, time.monotonic() - wall0)
+    recovery = dep.modes.recovery.mode if dep.modes and dep.modes.recovery else None
+    summary = summarize(monitor.monitor, reason, scenario, time.monotonic() - wall0, recovery)
     statuses = monitor.monitor.log.statuses
     summary.update(
         outcome=_classify(summary, reason, statuses),
@@ -307,18 +313,20 @@ async def _run(
     bridge: VehicleBridge,
     arbiter: ArbiterNode,
     behaviors: list[Behavior[Any]],
+    modes: ModeManager | None,
     ls: Lockstep,
     limit_s: float,
     phase_seed: int | None = None,
 ) -> _Outcome:
     # --- every node brought up on the lockstep runner: its own session and setup
-    for node in (sim, bridge, arbiter, *behaviors):
+    for node in (sim, bridge, arbiter, *behaviors, *([modes] if modes else [])):
         await ls.add(node)
     sim.epoch_ns = EPOCH_NS  # deterministic stamps (the process takes the wall clock)
     t = sim.topics
     bus = ls.bus()
     status_sub = bus.subscribe(t.sim_status, SimStatus, capacity=1 << 20)
     report_sub = bus.subscribe(t.report(arbiter.stores[0].arbiter), ArbiterReport, capacity=1 << 20)
+    mode_sub = bus.subscribe(t.mode, ModeState, capacity=1 << 16)
 
     step_ns = round(sim.dt * NS)
     rng = np.random.default_rng(phase_seed) if phase_seed is not None else None
@@ -333,6 +341,11 @@ async def _run(
     for b in behaviors:
         ls.every(b.rate_hz, b.step, offset_ns=offset(b.rate_hz))
     ls.every(arbiter.rate_hz, arbiter.cycle, offset_ns=offset(arbiter.rate_hz))
+    if modes is not None:  # ModeManager.run: the tables at once, then its two loops
+        modes.publish()
+        ls.every(modes.publish_hz, modes.publish)
+        if modes.watching:
+            ls.every(modes.watch_hz, modes.watch_tick, offset_ns=offset(modes.watch_hz))
 
     monitor = MissionMonitor(None, time_limit_s=limit_s, out=None)
     # The simulator's run loop (damn.sim.node.SimNode.run), one step per instant.
@@ -347,6 +360,8 @@ async def _run(
             monitor.take_report(rep)
         for _, st in status_sub.drain():
             monitor.take_status(st)
+        for _, ms in mode_sub.drain():
+            monitor.take_mode(ms)
         reason = monitor.verdict()
         if reason is not None:
             return _Outcome(monitor, reason)
@@ -361,6 +376,12 @@ def default_scenarios() -> list[str]:
         "default",
         "average_trap",
     ]
+
+
+def hard_scenarios() -> list[str]:
+    """5 seeds of each harder kind (:data:`~damn.sim.generate.HARD_KINDS`): dead ends and
+    gaps a 2 m turning radius reaches only by reversing."""
+    return [f"gen:{kind}:{seed}" for kind in HARD_KINDS for seed in range(5)]
 
 
 def quick_scenarios() -> list[str]:
@@ -524,6 +545,7 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "stalled_rate": sum(1 for r in rs if r["outcome"] == "stalled") / len(rs),
                 "wandering_rate": sum(1 for r in rs if r["outcome"] == "wandering") / len(rs),
                 "collisions": sum(int(r["collisions"]) for r in rs),
+                "recovery_runs": sum(1 for r in rs if r.get("recoveries")),
                 "mean_min_clearance_m": _mean([r["min_clearance_m"] for r in rs]),
                 "mean_path_ratio": _mean([r["path_ratio"] for r in ok]),
                 "mean_time_s": _mean([r["duration_s"] for r in ok]),
@@ -568,15 +590,15 @@ def markdown_report(
     lines += [meta + ".", ""]
     lines += [
         "| configuration | runs | goal reached | collided | stalled | wandering | contacts "
-        "| mean min clearance (m) | mean path ratio* | mean time* (s) | mean sign flips "
-        "| mean abs(dk) (1/m) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| runs with recovery | mean min clearance (m) | mean path ratio* | mean time* (s) "
+        "| mean sign flips | mean abs(dk) (1/m) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for row in aggregate(results):
         lines.append(
             f"| {row['config']} | {row['runs']} | {row['success_rate']:.0%} "
             f"| {row['collision_rate']:.0%} | {row['stalled_rate']:.0%} "
-            f"| {row['wandering_rate']:.0%} | {row['collisions']} "
+            f"| {row['wandering_rate']:.0%} | {row['collisions']} | {row['recovery_runs']} "
             f"| {_fmt(row['mean_min_clearance_m'], '.2f')} | {_fmt(row['mean_path_ratio'], '.2f')} "
             f"| {_fmt(row['mean_time_s'], '.1f')} | {_fmt(row['mean_sign_flips'], '.1f')} "
             f"| {_fmt(row['mean_abs_dk'], '.4f')} |"
@@ -587,7 +609,9 @@ def markdown_report(
         "(min clearance <= 0); *stalled*: out of time, stopped (moved < "
         f"{STALL_DISTANCE_M:g} m in the last {STALL_WINDOW_S:g} s); *wandering*: out of time, "
         "still moving. Sign flips: changes of sign of the commanded curvature (|k| > 0.001 1/m) "
-        "over the run; abs(dk): mean change of the commanded curvature per arbiter cycle.",
+        "over the run; abs(dk): mean change of the commanded curvature per arbiter cycle. "
+        "*Runs with recovery*: runs in which the mode manager switched to its recovery mode "
+        "at least once.",
         "",
     ]
     groups = _groups(results)
@@ -609,7 +633,14 @@ def markdown_report(
         cells = []
         for label in labels:
             rs = [r for r in groups[label] if r["scenario"] == s]
-            cells.append(", ".join(f"{_outcome_mark(r)} {r['duration_s']:.0f}s" for r in rs) or "–")
+            cells.append(
+                ", ".join(
+                    f"{_outcome_mark(r)} {r['duration_s']:.0f}s"
+                    + (f" ({r['recoveries']}r)" if r.get("recoveries") else "")
+                    for r in rs
+                )
+                or "–"
+            )
         lines.append(f"| `{s}` | " + " | ".join(cells) + " |")
     lines.append("")
     return "\n".join(lines)
@@ -725,7 +756,9 @@ def bench_nav(
     """``damn bench nav``: the default (or ``--quick``) suite on ``deployment`` under every
     strategy; fusion again with the rate loops out of phase (3 phase seeds, see
     :func:`run_lockstep`); when the deployment has a ``planner`` process, fusion without
-    it (a purely reactive mission) and with it voting at 2 Hz; the path arbiter
+    it (a purely reactive mission) and with it voting at 0.5 Hz; without the recovery
+    behaviors; the harder scenarios (:func:`hard_scenarios`) by every strategy and by
+    fusion without recovery; the path arbiter
     (``path.toml`` next to ``deployment``, when present) on the same scenarios; and the
     averaging dilemma
     (``dilemma.toml`` next to ``deployment``, when present) on ``average_trap``.
@@ -778,15 +811,38 @@ def bench_nav(
             title="Ablation: fusion without the planner (reactive behaviors only)",
         )
         part(
-            "planner2hz",
+            "planner05hz",
             deployment,
             scenarios,
             strategies=("fusion",),
             interpolate=(True,),
-            params={"planner": {"rate_hz": 2.0}},
+            params={"planner": {"rate_hz": 0.5}},
             phase_seeds=(None, 1, 2, 3),
-            title="Ablation: fusion with the planner voting at 2 Hz (its default) instead of "
-            "0.5 Hz (in phase, and 3 phase seeds)",
+            title="Ablation: fusion with the planner voting at 0.5 Hz instead of 2 Hz "
+            "(in phase, and 3 phase seeds)",
+        )
+    if {"back_out", "reverse"} <= names:
+        part(
+            "norecovery",
+            deployment,
+            scenarios,
+            strategies=("fusion",),
+            interpolate=(True,),
+            disable=("back_out", "reverse"),
+            title="Ablation: fusion without the recovery behaviors (the mode manager still "
+            "switches, nothing backs out)",
+        )
+    hard = hard_scenarios()[:: 5 if quick else 1]
+    part("hard", deployment, hard, title="Harder scenarios: dead ends and tight gaps")
+    if {"back_out", "reverse"} <= names:
+        part(
+            "hard_norecovery",
+            deployment,
+            hard,
+            strategies=("fusion",),
+            interpolate=(True,),
+            disable=("back_out", "reverse"),
+            title="Harder scenarios, fusion without the recovery behaviors",
         )
     path_dep = deployment.parent / "path.toml"
     if path_dep.is_file() and path_dep.resolve() != deployment.resolve():

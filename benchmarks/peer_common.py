@@ -66,8 +66,7 @@ class VoteSender:
     """Encodes one behavior's votes as damn's wire messages (header, seq, stamp)."""
 
     def __init__(self, name: str) -> None:
-        from damn.behavior import space_spec
-        from damn.messages import Codec, Pose2D, SpeedVotes, TurnVotes
+        from damn.messages import Codec, Pose2D, SpeedVotes, TurnVotes, space_spec
         from damn.spaces import curvature_space
 
         self.name = name

@@ -1,8 +1,10 @@
 """The chain on ROS 2 (rclpy, Fast DDS): nodes and their orchestration.
 
-What a ROS developer would write for the same system, one process per node, with the
-application logic of :mod:`benchmarks.peer_common` (so only the runtime and the
-middleware differ from damn's chain):
+What a ROS developer would write for the same system, with the application logic of
+:mod:`benchmarks.peer_common` (so only the runtime and the middleware differ from damn's
+chain), in two configurations: one process per node (:class:`RosChain`), and every node
+of the chain in one process on one executor (:class:`RosContainer`, :func:`ros_container`:
+what stands in for a component container with intra-process communication in Python):
 
 - every message is the damn wire message (msgspec, float32 vote arrays) carried in a
   ``std_msgs/UInt8MultiArray``; one topic per behavior (``/chain/votes/turn/<name>``,
@@ -18,7 +20,7 @@ between processes on one host (its default), which a namespace does not separate
 domain id keeps its segments apart from any other run.
 
 Child roles (in ``.venv-peers-ros2``): ``python -m benchmarks.peer_ros {behavior,
-arbiter,bridge,recorder} ...``.
+arbiter,bridge,recorder,container} ...``.
 """
 
 from __future__ import annotations
@@ -72,20 +74,38 @@ def _msg(data: bytes) -> Any:
 
 
 def _node(name: str) -> Any:
+    """A node on the default context (:func:`_spin` initialises it)."""
     import rclpy
 
-    rclpy.init()
+    if not rclpy.ok():
+        rclpy.init()
     return rclpy.create_node(name)
 
 
-def _spin(node: Any) -> None:
-    """Run ``node`` on the EventsExecutor until SIGTERM/SIGINT (rclpy handles both)."""
+EXECUTORS = ("events", "single", "multi")
+
+
+def _executor(kind: str) -> Any:
+    """``events``: the EventsExecutor (C++, rclpy.experimental); ``single``: the
+    SingleThreadedExecutor; ``multi``: the MultiThreadedExecutor (2 threads, one per core)."""
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.experimental.events_executor import EventsExecutor
+
+    if kind == "events":
+        return EventsExecutor()
+    if kind == "single":
+        return SingleThreadedExecutor()
+    return MultiThreadedExecutor(num_threads=2)
+
+
+def _spin(nodes: list[Any], executor: str = "events") -> None:
+    """Run ``nodes`` on one executor until SIGTERM/SIGINT (rclpy handles both)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
 
-    ex = EventsExecutor()
-    ex.add_node(node)
+    ex = _executor(executor)
+    for node in nodes:
+        ex.add_node(node)
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     try:
@@ -98,12 +118,17 @@ def _spin(node: Any) -> None:
     finally:
         with contextlib.suppress(Exception):
             ex.shutdown()
-        with contextlib.suppress(Exception):
-            node.destroy_node()
+        for node in nodes:
+            with contextlib.suppress(Exception):
+                node.destroy_node()
         rclpy.try_shutdown()
 
 
 def ros_behavior(name: str, kind: str, desired: float, seed: int) -> None:
+    _spin([behavior_node(name, kind, desired, seed)])
+
+
+def behavior_node(name: str, kind: str, desired: float, seed: int = 1) -> Any:
     """A turn behavior (``probe`` or ``bump``) or the fixed speed behavior."""
     from std_msgs.msg import UInt8MultiArray
 
@@ -127,10 +152,14 @@ def ros_behavior(name: str, kind: str, desired: float, seed: int) -> None:
             holder["timer"] = node.create_timer(probe.interval(), fire)
 
         holder["timer"] = node.create_timer(probe.interval(), fire)
-    _spin(node)
+    return node
 
 
 def ros_arbiter(n: int, mode: str) -> None:
+    _spin([arbiter_node(n, mode)])
+
+
+def arbiter_node(n: int, mode: str) -> Any:
     """The drive arbiter of :class:`damn.arbiter.ArbiterNode`, as an rclpy node."""
     from std_msgs.msg import UInt8MultiArray
 
@@ -176,10 +205,14 @@ def ros_arbiter(n: int, mode: str) -> None:
             cycle()
 
     node.create_timer(1.0 / ARBITER_RATE_HZ, tick)
-    _spin(node)
+    return node
 
 
 def ros_bridge(mode: str) -> None:
+    _spin([bridge_node(mode)])
+
+
+def bridge_node(mode: str) -> Any:
     """The vehicle bridge's control cycle, as an rclpy node."""
     from std_msgs.msg import UInt8MultiArray
 
@@ -195,10 +228,14 @@ def ros_bridge(mode: str) -> None:
 
     node.create_subscription(UInt8MultiArray, topic("cmd", "drive"), on_drive, qos)
     node.create_timer(logic.period, lambda: pub.publish(_msg(logic.cycle())))
-    _spin(node)
+    return node
 
 
 def ros_recorder() -> None:
+    _spin([recorder_node()])
+
+
+def recorder_node() -> Any:
     """Stands in for the actuator; prints one line per command / probe vote received."""
     from std_msgs.msg import UInt8MultiArray
 
@@ -220,16 +257,62 @@ def ros_recorder() -> None:
         qos,
     )
     node.create_timer(0.01, sys.stdout.flush)
-    _spin(node)
+    return node
+
+
+def ros_container(n: int, mode: str, executor: str, recorder: bool) -> None:
+    """The whole chain in one process, on one executor: what a ROS developer does in
+    Python for "one component container with intra-process communication".
+
+    rclpy has no intra-process manager (``use_intra_process_comms`` is rclcpp's; rclpy
+    9.1.2 has no such option): messages are still serialised. The nodes share the
+    process's context, hence one Fast DDS participant, whose intra-process delivery
+    (``INTRAPROCESS_FULL``, Fast DDS's default) hands each sample from the writer to the
+    readers in the same process without a transport.
+    """
+    from benchmarks.chain import background_desired
+
+    nodes = [recorder_node()] if recorder else []
+    nodes += [
+        bridge_node(mode),
+        behavior_node(SPEED_BEHAVIOR, "speed", 0.0),
+        behavior_node(PROBE, "probe", 0.0, seed=1),
+    ]
+    for i, name in enumerate(background_names(n), start=1):
+        nodes.append(behavior_node(name, "bump", background_desired(i)))
+    nodes.append(arbiter_node(n, mode))
+    _spin(nodes, executor)
 
 
 def child_main(argv: list[str] | None = None) -> None:
-    run_role(
-        "python -m benchmarks.peer_ros", argv, ros_behavior, ros_arbiter, ros_bridge, ros_recorder
-    )
+    prog = "python -m benchmarks.peer_ros"
+    args = sys.argv[1:] if argv is None else argv
+    if args[:1] == ["container"]:
+        import argparse
+
+        from benchmarks.chain import MODES
+
+        ap = argparse.ArgumentParser(prog=f"{prog} container")
+        ap.add_argument("--n", type=int, default=1)
+        ap.add_argument("--mode", choices=MODES, default="rate")
+        ap.add_argument("--executor", choices=EXECUTORS, default="events")
+        ap.add_argument("--no-recorder", dest="recorder", action="store_false")
+        a = ap.parse_args(args[1:])
+        ros_container(a.n, a.mode, a.executor, a.recorder)
+        return
+    run_role(prog, args, ros_behavior, ros_arbiter, ros_bridge, ros_recorder)
 
 
 # --------------------------------------------------------------------------- orchestration
+
+
+def ros_env(domain_offset: int = 0) -> dict[str, str]:
+    """The children's environment: Fast DDS, a domain id of this run's own."""
+    return peer_env(
+        ("ROS_", "RMW_", "FASTDDS_"),
+        ROS_DOMAIN_ID=str(10 + (os.getpid() + domain_offset) % 90),
+        RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
+    )
 
 
 class RosChain:
@@ -241,11 +324,7 @@ class RosChain:
     def __init__(self, kids: Children, netns: Any) -> None:
         self.kids = kids
         self.netns = netns
-        self.env = peer_env(
-            ("ROS_", "RMW_", "FASTDDS_"),
-            ROS_DOMAIN_ID=str(10 + os.getpid() % 90),
-            RMW_IMPLEMENTATION="rmw_fastrtps_cpp",
-        )
+        self.env = ros_env()
         self.python = str(ROS_VENV / "bin" / "python")
         self.feed = Feed()
         self.behaviors: dict[str, subprocess.Popen[bytes]] = {}
@@ -340,6 +419,89 @@ class RosChain:
         stop_all(self.kids, self.fixed[:1])
         if self._reader is not None:
             self._reader.join(timeout=5)
+
+
+class RosContainer:
+    """The ROS 2 chain as one process per (N, mode): every node in it, on one executor.
+
+    With ``recorder_inside`` (the default) the recorder is one more node of the process;
+    otherwise it is a process of its own, as in :class:`RosChain` (and as damn's bench
+    recorder is), started once. CPU is counted for the whole process (group
+    ``container``): one executor thread runs every node, so it cannot be split.
+    """
+
+    def __init__(
+        self, kids: Children, netns: Any, executor: str = "events", recorder_inside: bool = True
+    ) -> None:
+        self.kids = kids
+        self.netns = netns
+        self.executor = executor
+        self.recorder_inside = recorder_inside
+        self.env = ros_env(domain_offset=1)  # apart from RosChain's, should one linger
+        self.python = str(ROS_VENV / "bin" / "python")
+        self.recorder: subprocess.Popen[bytes] | None = None
+        self.feed = Feed()  # the separate recorder's
+        self._readers: list[threading.Thread] = []
+
+    def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+        argv = self.netns.argv(self.python, "-m", "benchmarks.peer_ros", *args)
+        proc = self.kids.spawn(f"ros-{name}", argv, program=(), base_env=self.env)
+        self.kids.wait_ready(proc, timeout=120)
+        return proc
+
+    def _read(self, proc: subprocess.Popen[bytes], feed: Feed) -> threading.Thread:
+        def read() -> None:
+            assert proc.stdout is not None
+            for raw in proc.stdout:
+                feed.line(raw)
+
+        t = threading.Thread(target=read, daemon=True)
+        t.start()
+        self._readers.append(t)
+        return t
+
+    def measure(self, n: int, mode: str, window_s: float) -> dict[str, Any]:
+        from benchmarks.chain import stop_all
+
+        args = ["container", "--n", str(n), "--mode", mode, "--executor", self.executor]
+        if not self.recorder_inside:
+            args.append("--no-recorder")
+            if self.recorder is None:
+                self.recorder = self._spawn("container-recorder", "recorder")
+                self._read(self.recorder, self.feed)
+        proc = self._spawn(f"container-{n}-{mode}", *args)
+        feed = self.feed
+        reader = None
+        groups = {"container": [proc.pid]}
+        if self.recorder_inside:
+            feed = Feed()
+            reader = self._read(proc, feed)
+        else:
+            assert self.recorder is not None
+            groups["recorder"] = [self.recorder.pid]
+        try:
+            return measure_window(
+                feed,
+                n,
+                mode,
+                window_s,
+                procs=lambda: groups,
+                alive=lambda: proc.poll() is None,
+                what="ROS container",
+            )
+        finally:
+            stop_all(self.kids, [proc])
+            if reader is not None:
+                reader.join(timeout=5)
+
+    def close(self) -> None:
+        from benchmarks.chain import stop_all
+
+        if self.recorder is not None:
+            stop_all(self.kids, [self.recorder])
+            self.recorder = None
+        for t in self._readers:
+            t.join(timeout=5)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,8 @@
 
 Each repeat starts ``python -m damn up deployments/demo.toml --quiet --status-every 0``
 as a subprocess (its own session, ``DAMN_RUN_DIR`` in a temporary directory, no
-``DAMN_ZENOH``), waits for the supervisor's run file, joins the deployment's hub named
-in it (peer mode, multicast scouting off, as ``tests/test_supervisor.py`` does) and
-subscribes to ``damn/demo/hw/vehicle/cmd``, the bridge's actuator output (the
+``DAMN_ZENOH``) with its hub on a port chosen here; a session on that hub (peer
+mode, multicast scouting off, opened before ``damn up`` starts) subscribes to ``damn/demo/hw/vehicle/cmd``, the bridge's actuator output (the
 simulator is the hardware), to ``damn/demo/cmd/drive``, the arbiter's output, and to
 ``damn/demo/clock``, the simulator's clock.
 Times are from the moment ``damn up`` is spawned:
@@ -21,10 +20,17 @@ Times are from the moment ``damn up`` is spawned:
 - ``down``: from ``damn down`` until the ``damn up`` process has exited (every child
   stopped and reaped by the supervisor).
 
-Arrival times are taken in Zenoh's callback (it only appends to a list). Our
-subscription is declared a few tens of ms after the run file appears, long before the
-bridge can publish (it imports, joins and waits for the simulator's first clock tick);
-a first command within 0.1 s of our subscription is flagged as possibly late. On any
+Each repeat runs two variants one after the other: the deployment as written (one
+process per node, the default) and ``damn up --group all`` (every node in one group
+process, one Zenoh session). One second after the first moving command, the whole
+deployment's memory is read from ``/proc``: the resident set (``VmRSS``) and the
+proportional set (``Pss``, shared pages divided among the processes that map them)
+of ``damn up`` and every process below it (routers, nodes, groups), summed.
+
+Arrival times are taken in Zenoh's callback (it only appends to a list). The
+deployment is a copy of the demo's with the hub on a port chosen here, and our
+session (a peer retrying that endpoint every 50 ms) is opened before ``damn up`` is
+spawned, so it is subscribed long before any node can publish. On any
 failure the supervisor's process group and every child's group (children listed from
 ``/proc/<pid>/task/*/children``) are killed by pid, and the supervisor is reaped.
 """
@@ -47,8 +53,12 @@ from typing import Any
 from benchmarks import ROOT, Scale
 
 DEPLOYMENT = Path("deployments") / "demo.toml"
-REPEATS = {"full": 3, "quick": 1, "tiny": 1}
+REPEATS = {"full": 5, "quick": 1, "tiny": 1}
 TIMEOUT_S = 60.0
+VARIANTS: dict[str, list[str]] = {"processes": [], "one group": ["--group", "all"]}
+"""``damn up`` arguments of each variant: one process per node, every node in one group."""
+GROUP_TARGET_S = 1.5  # first moving command, median, the demo as one group (issue #16)
+GROUP_TARGET_MB = 250.0  # the whole deployment's resident memory as one group
 EVENTS = ("run_file", "first_clock", "first_actuator", "first_drive", "first_moving", "down")
 
 
@@ -63,6 +73,35 @@ def child_pids(pid: int) -> list[int]:
             ):
                 out += [int(x) for x in f.read().split()]
     return sorted(set(out))
+
+
+def descendants(pid: int) -> list[int]:
+    """``pid`` and every process below it."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo += child_pids(p)
+    return out
+
+
+def _kb(path: str, field: str) -> int:
+    with (
+        contextlib.suppress(FileNotFoundError, ProcessLookupError, PermissionError),
+        open(path) as f,
+    ):
+        for line in f:
+            if line.startswith(field):
+                return int(line.split()[1])
+    return 0
+
+
+def memory_mb(pid: int) -> dict[str, float]:
+    """Resident and proportional set of ``pid`` and its descendants, summed, in MB."""
+    pids = descendants(pid)
+    rss = sum(_kb(f"/proc/{p}/status", "VmRSS:") for p in pids)
+    pss = sum(_kb(f"/proc/{p}/smaps_rollup", "Pss:") for p in pids)
+    return {"rss_mb": rss / 1024, "pss_mb": pss / 1024, "processes": len(pids)}
 
 
 def running(pid: int) -> bool:
@@ -92,7 +131,9 @@ class _Watch:
 
         t = Topics(ns)
         self.session = zenoh.open(
-            make_config(ZenohSettings(multicast_scouting=False, connect=[hub]))
+            make_config(
+                ZenohSettings(multicast_scouting=False, connect=[hub], connect_retry_s=0.05)
+            )
         )
         self.act: list[tuple[float, bytes]] = []
         self.drive: list[float] = []
@@ -113,10 +154,27 @@ class _Watch:
         self.session.close()
 
 
-def one_run(index: int, tmp: Path, logs: Path) -> dict[str, Any]:
+def _with_hub_port(tmp: Path, port: int) -> Path:
+    """The demo deployment with its hub on ``port`` (in ``tmp/deployments``; its entries
+    are modules, found from the project root, the working directory)."""
+    text = (ROOT / DEPLOYMENT).read_text()
+    fixed = text.replace("port = 0 ", f"port = {port} ", 1)
+    if fixed == text:
+        raise RuntimeError(f"{DEPLOYMENT}: no 'port = 0' in [hub] to fix the hub's port")
+    folder = tmp / "deployments"
+    folder.mkdir(exist_ok=True)
+    path = folder / DEPLOYMENT.name
+    path.write_text(fixed)
+    return path
+
+
+def one_run(index: int, tmp: Path, logs: Path, args: list[str] | None = None) -> dict[str, Any]:
+    from damn.deploy.supervisor import free_port
     from damn.messages import Codec, DriveCommand
 
     ns = tomllib.loads((ROOT / DEPLOYMENT).read_text())["namespace"]
+    port = free_port()
+    deployment = _with_hub_port(tmp, port)
     env = {k: v for k, v in os.environ.items() if k not in ("DAMN_ZENOH", "DAMN_NS")}
     env.update(DAMN_RUN_DIR=str(tmp / "run"), PYTHONUNBUFFERED="1", DAMN_LOG="WARNING")
     run_file = tmp / "run" / f"{ns}.json"
@@ -126,11 +184,13 @@ def one_run(index: int, tmp: Path, logs: Path) -> dict[str, Any]:
     watch: _Watch | None = None
     kids: list[int] = []
     with (logs / f"startup-{index}.log").open("wb") as log:
+        # Our session first (a peer, retrying its hub): it sees the very first commands.
+        watch = _Watch(f"tcp/127.0.0.1:{port}", ns)
         t0 = time.perf_counter()
         up = subprocess.Popen(
             [
-                *(sys.executable, "-m", "damn", "up", str(DEPLOYMENT), "--quiet"),
-                *("--status-every", "0", "--logs", str(child_logs)),
+                *(sys.executable, "-m", "damn", "up", str(deployment), "--quiet"),
+                *("--status-every", "0", "--logs", str(child_logs), *(args or [])),
             ],
             cwd=ROOT,
             env=env,
@@ -154,8 +214,8 @@ def one_run(index: int, tmp: Path, logs: Path) -> dict[str, Any]:
                 time.sleep(0.01)
             if info is None:
                 raise RuntimeError(f"unreadable run file {run_file}")
-            watch = _Watch(info["hub"], ns)
-            out["subscribed_s"] = time.perf_counter() - t0
+            if info["hub"] != f"tcp/127.0.0.1:{port}":
+                raise RuntimeError(f"the hub is on {info['hub']}, not on port {port}")
             kids = child_pids(up.pid)
             moving = None
             seen = 0
@@ -175,9 +235,10 @@ def one_run(index: int, tmp: Path, logs: Path) -> dict[str, Any]:
             out["first_clock_s"] = watch.clock[0] - t0 if watch.clock else None
             out["first_drive_s"] = watch.drive[0] - t0 if watch.drive else None
             out["first_moving_s"] = moving - t0
-            out["possibly_late"] = out["first_actuator_s"] - out["subscribed_s"] < 0.1
             kids = sorted(set(kids) | set(child_pids(up.pid)))
             out["processes"] = len(kids)
+            time.sleep(1.0)  # running, past the start-up transients
+            out["memory"] = memory_mb(up.pid)
             watch.close()
             watch = None
             t1 = time.perf_counter()
@@ -210,24 +271,54 @@ def one_run(index: int, tmp: Path, logs: Path) -> dict[str, Any]:
     return out
 
 
-def run(scale: Scale, out: Path) -> dict[str, Any]:
-    logs = out / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    runs = []
-    with tempfile.TemporaryDirectory(prefix="damn-startup-") as tmp:
-        for i in range(REPEATS[scale.name]):
-            runs.append(one_run(i, Path(tmp), logs))
-            time.sleep(0.5)  # let the ports and /proc settle between repeats
+def _medians(runs: list[dict[str, Any]]) -> tuple[dict[str, float], dict[str, float]]:
     median: dict[str, float] = {}
     for ev in EVENTS:
         values = [r[f"{ev}_s"] for r in runs if r.get(f"{ev}_s") is not None]
         if values:
             median[ev] = statistics.median(values)
+    memory = {
+        k: statistics.median(r["memory"][k] for r in runs)
+        for k in ("rss_mb", "pss_mb")
+        if all("memory" in r for r in runs) and runs
+    }
+    return median, memory
+
+
+def run(scale: Scale, out: Path) -> dict[str, Any]:
+    logs = out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    runs: dict[str, list[dict[str, Any]]] = {v: [] for v in VARIANTS}
+    with tempfile.TemporaryDirectory(prefix="damn-startup-") as tmp:
+        for i in range(REPEATS[scale.name]):
+            for k, (variant, args) in enumerate(VARIANTS.items()):
+                runs[variant].append(one_run(2 * i + k, Path(tmp), logs, args))
+                time.sleep(0.5)  # let the ports and /proc settle between repeats
+    variants: dict[str, Any] = {}
+    for variant, rs in runs.items():
+        median, memory = _medians(rs)
+        variants[variant] = {"runs": rs, "median_s": median, "memory_mb": memory}
+    group = variants["one group"]
+    target = {
+        "what": f"the demo as one group: first moving command <= {GROUP_TARGET_S} s median, "
+        f"resident memory <= {GROUP_TARGET_MB:.0f} MB",
+        "first_moving_s": group["median_s"].get("first_moving"),
+        "rss_mb": group["memory_mb"].get("rss_mb"),
+    }
+    target["met"] = (
+        target["first_moving_s"] is not None
+        and target["rss_mb"] is not None
+        and target["first_moving_s"] <= GROUP_TARGET_S
+        and target["rss_mb"] <= GROUP_TARGET_MB
+    )
     return {
         "deployment": str(DEPLOYMENT),
-        "repeats": len(runs),
-        "runs": runs,
-        "median_s": median,
+        "repeats": REPEATS[scale.name],
+        "variants": variants,
+        # the default (one process per node), as before
+        "runs": variants["processes"]["runs"],
+        "median_s": variants["processes"]["median_s"],
+        "target": target,
     }
 
 
@@ -236,28 +327,43 @@ def markdown(result: dict[str, Any]) -> list[str]:
         f"## Start-up (`damn up {result['deployment']}` -> first actuator command)",
         "",
         "Seconds from spawning `damn up`; `first moving` is the first actuator command "
-        "with speed > 0 (the whole chain runs); `down` is `damn down` until `damn up` exited.",
+        "with speed > 0 (the whole chain runs); `down` is `damn down` until `damn up` exited; "
+        "RSS and PSS (MB) are the whole deployment's, 1 s after the first moving command. "
+        "`one group` is `damn up --group all` (every node in one process).",
         "",
-        "| run | processes | run file | first sim clock tick | first actuator cmd | "
-        "first arbiter cmd | first moving | down | left running |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| variant | run | processes | run file | first sim clock tick | first actuator cmd | "
+        "first arbiter cmd | first moving | down | left running | RSS MB | PSS MB |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
 
     def s(v: Any) -> str:
         return f"{v:.2f}" if isinstance(v, int | float) else "-"
 
-    for r in result["runs"]:
-        late = " (late?)" if r.get("possibly_late") else ""
+    def mb(v: Any) -> str:
+        return f"{v:.0f}" if isinstance(v, int | float) else "-"
+
+    for variant, res in result.get("variants", {"processes": result}).items():
+        for i, r in enumerate(res["runs"]):
+            mem = r.get("memory", {})
+            lines.append(
+                f"| {variant} | {i + 1} | {r.get('processes', '-')} | {s(r.get('run_file_s'))} | "
+                f"{s(r.get('first_clock_s'))} | {s(r.get('first_actuator_s'))} | "
+                f"{s(r.get('first_drive_s'))} | {s(r.get('first_moving_s'))} | "
+                f"{s(r.get('down_s'))} | {r.get('left_running', '-')} | "
+                f"{mb(mem.get('rss_mb'))} | {mb(mem.get('pss_mb'))} |"
+            )
+        m, mm = res["median_s"], res.get("memory_mb", {})
         lines.append(
-            f"| {r['index'] + 1} | {r.get('processes', '-')} | {s(r.get('run_file_s'))} | "
-            f"{s(r.get('first_clock_s'))} | {s(r.get('first_actuator_s'))}{late} | {s(r.get('first_drive_s'))} | "
-            f"{s(r.get('first_moving_s'))} | {s(r.get('down_s'))} | "
-            f"{r.get('left_running', '-')} |"
+            f"| **{variant}** | median of {len(res['runs'])} | | {s(m.get('run_file'))} | "
+            f"{s(m.get('first_clock'))} | {s(m.get('first_actuator'))} | "
+            f"{s(m.get('first_drive'))} | **{s(m.get('first_moving'))}** | {s(m.get('down'))} | "
+            f"| **{mb(mm.get('rss_mb'))}** | {mb(mm.get('pss_mb'))} |"
         )
-    m = result["median_s"]
-    lines.append(
-        f"| median of {result['repeats']} | | {s(m.get('run_file'))} | "
-        f"{s(m.get('first_clock'))} | {s(m.get('first_actuator'))} | {s(m.get('first_drive'))} | "
-        f"{s(m.get('first_moving'))} | {s(m.get('down'))} | |"
-    )
+    t = result.get("target")
+    if t is not None:
+        lines += [
+            "",
+            f"Target: {t['what']}: measured {s(t['first_moving_s'])} s, "
+            f"{mb(t['rss_mb'])} MB -> **{'met' if t['met'] else 'missed'}**.",
+        ]
     return [*lines, ""]

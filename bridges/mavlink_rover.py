@@ -167,9 +167,8 @@ class Rover:
             self.on_setpoint(m)
         elif mtype == "COMMAND_LONG":
             self.on_command(m)
-        elif mtype == "SET_MODE":
-            if m.target_system == self.sysid:
-                self.set_mode(int(m.custom_mode), "SET_MODE")
+        elif mtype == "SET_MODE" and m.target_system == self.sysid:
+            self.set_mode(int(m.custom_mode), "SET_MODE")
 
     def for_me(self, m: Any) -> bool:
         return int(m.target_system) in (0, self.sysid)
@@ -295,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil  # type: ignore[import-untyped]
 
-    out: IO[str] = sys.stdout if args.log == "-" else open(args.log, "a", encoding="utf-8")
+    out: IO[str] = sys.stdout if args.log == "-" else open(args.log, "a", encoding="utf-8")  # noqa: SIM115  open for the whole run, closed at the end of main (unless stdout)
     conn = mavutil.mavlink_connection(
         args.listen,
         source_system=args.sysid,

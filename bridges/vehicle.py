@@ -6,20 +6,26 @@ Run it as ``damn run bridges.vehicle:VehicleBridge --name bridge --params
 - ``sim`` (:class:`bridges.drivers.sim.SimDriver`): ``device`` (``"vehicle"``);
   the simulator's ``hw/<device>/cmd`` and ``hw/<device>/state``.
 - ``mavlink`` (:class:`bridges.drivers.mavlink.MavlinkDriver`): ArduPilot
-  Rover; ``connection`` (``"udpout:127.0.0.1:14550"``), ``arm``,
-  ``source_system`` (255), ... (see the module).
-- ``ros2`` (:class:`bridges.drivers.ros2.Ros2Driver`): ``geometry_msgs/Twist``,
-  ``via="zenoh"`` as CDR on Zenoh key ``key`` (``"cmd_vel"``, optional
-  ``odom_key``), or ``via="rclpy"`` through real ROS 2 on ``topic``
-  (``"cmd_vel"``) in ``domain_id`` (needs the ``ros2-rclpy`` extra).
+  Rover (GUIDED) or PX4 (``autopilot="px4"``, OFFBOARD); ``connection``
+  (``"udpout:127.0.0.1:14550"``), ``arm``, ``reengage``, ``source_system``
+  (255), ... (see the module).
+- ``ros2`` (:class:`bridges.drivers.ros2.Ros2Driver`): ``geometry_msgs/Twist``
+  or ``TwistStamped`` (``message``), ``via="zenoh"`` as CDR on Zenoh key ``key``
+  (``"cmd_vel"``, optional ``odom_key``), ``via="rmw_zenoh"`` as ROS 2's rmw_zenoh
+  does (no bridge), or ``via="rclpy"`` through real ROS 2 (needs the
+  ``ros2-rclpy`` extra); both on ``topic`` (``"cmd_vel"``) in ``domain_id``, with
+  optional ``odom_topic``.
 
-A ``module:Class`` entry names any other driver.
+A ``module:Class`` entry names any other driver. A driver with a
+``check_bridge(bridge)`` method is asked, once the bridge is built, whether it
+can work with the bridge's settings (the MAVLink driver refuses ``rate_hz`` <= 2
+for PX4), so a bad combination fails with a one-line error before anything runs.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from damn.bridge import BridgeState, Driver, Limits
 from damn.bridge import VehicleBridge as _BridgeBase
@@ -35,6 +41,12 @@ class VehicleBridge(_BridgeBase):
     """The vehicle bridge with the ``sim``, ``mavlink`` and ``ros2`` drivers registered."""
 
     drivers: ClassVar[Mapping[str, str]] = DRIVERS
+
+    def __init__(self, name: str, **params: Any) -> None:
+        super().__init__(name, **params)
+        check = getattr(self.driver, "check_bridge", None)
+        if callable(check):
+            check(self)  # ValueError naming the parameter
 
 
 VehicleBridgeNode = VehicleBridge

@@ -30,6 +30,32 @@ from damn.transport import Transport, open_zenoh
 ROOT = Path(__file__).resolve().parent.parent
 
 
+DRIVING = """\
+[[process]]
+name = "sim"
+entry = "damn.sim.node:SimNode"
+params = { scenario = "default", speedup = 1.0 }
+[[process]]
+name = "bridge"
+entry = "bridges.vehicle:VehicleBridge"
+params = { driver = "sim", max_curvature = 0.5, max_speed = 1.5, deadline_s = 0.5 }
+[[process]]
+name = "arbiter"
+entry = "damn.arbiters:ArbiterNode"
+params = { kind = "drive", rate_hz = 10, turn = { max_curvature = 0.5 }, speed = { max_speed = 1.5 } }
+[[process]]
+name = "ahead"
+entry = "behaviors.scripted:Bump"
+params = { desired = 0.0, max_curvature = 0.5, rate_hz = 10 }
+[[process]]
+name = "cruise"
+entry = "behaviors.speed:Cruise"
+params = { speed = 1.0, max_speed = 1.5 }
+"""
+"""A small driving deployment's processes (simulator, vehicle bridge, drive arbiter, a
+turn and a speed behavior), for a test's deployment file."""
+
+
 @dataclass
 class Child:
     name: str
@@ -244,7 +270,7 @@ async def damn_up(path: Path, tmp: Path, ns: str, *args: str) -> AsyncIterator[U
     env.pop("DAMN_ZENOH", None)
     log_path = tmp / "up.log"
     log = log_path.open("wb")
-    proc = subprocess.Popen(
+    proc = subprocess.Popen(  # noqa: ASYNC220  Popen returns once the child is started; the test drives its sync handle (poll, wait, kill)
         [sys.executable, "-m", "damn", "up", str(path), "--logs", str(tmp / "logs"), *args],
         env=env,
         cwd=ROOT,

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+from collections.abc import AsyncIterator
 
 import numpy as np
 import pytest
@@ -68,7 +70,8 @@ def test_figure3_through_the_core() -> None:
     core.offer(tv("b", 0.0), T0)
     r = core.cycle(T0, ORIGIN)
     assert r.command == pytest.approx(0.0330, abs=5e-5)
-    assert r.report.chosen_bin == 32 and r.report.status == "ok"
+    assert r.report.chosen_bin == 32
+    assert r.report.status == "ok"
 
 
 def test_every_invalid_status_is_reported_and_not_counted() -> None:
@@ -98,14 +101,16 @@ def test_every_invalid_status_is_reported_and_not_counted() -> None:
         "grid": "space",
         "stranger": "unknown",
     }
-    assert r.command == pytest.approx(0.05, abs=2e-3) and r.valid == ["ok"]
+    assert r.command == pytest.approx(0.05, abs=2e-3)
+    assert r.valid == ["ok"]
 
 
 def test_no_valid_votes_gives_no_command() -> None:
     core = TurnCore("turn", ArbiterConfig())
     core.offer(tv("a", 0.0, stamp=T0 - 5 * NS), T0)
     r = core.cycle(T0, ORIGIN)
-    assert r.command is None and r.report.status == "no_valid_votes"
+    assert r.command is None
+    assert r.report.status == "no_valid_votes"
 
 
 def test_weight_tables_apply_by_version_and_keep_state() -> None:
@@ -120,7 +125,8 @@ def test_weight_tables_apply_by_version_and_keep_state() -> None:
     )
     assert not core.store.apply_table(WeightTable(arbiter="other", mode="x", version=9, weights={}))
     r = core.cycle(T0, ORIGIN)
-    assert r.command == pytest.approx(0.1, abs=2e-3) and core.store.mode == "m1"
+    assert r.command == pytest.approx(0.1, abs=2e-3)
+    assert core.store.mode == "m1"
     assert set(core.latest) == {"a", "b"}  # votes survive a table change
 
 
@@ -130,8 +136,10 @@ def test_a_new_instance_takes_the_name_at_its_first_valid_cycle() -> None:
     core.offer(tv("a", -0.1, instance="new", stamp=T0 + 1), T0)
     assert core.latest["a"].msg.header.instance == "old"  # a candidate until a cycle
     r = core.cycle(T0 + 2, ORIGIN)
-    assert core.latest["a"].msg.header.instance == "new" and core.store.handovers == 1
-    assert r.valid == ["a"] and r.command == pytest.approx(-0.1, abs=2e-3)  # counted at once
+    assert core.latest["a"].msg.header.instance == "new"
+    assert core.store.handovers == 1
+    assert r.valid == ["a"]  # counted at once
+    assert r.command == pytest.approx(-0.1, abs=2e-3)
     assert core.offer(tv("a", 0.1, instance="old", stamp=T0 + 3), T0) == "swapped"
     later = T0 + 2 * NS  # the new one fell silent: the old one takes the name back
     assert core.offer(tv("a", 0.1, instance="old", stamp=later), later) is None
@@ -147,10 +155,12 @@ def test_a_replacement_that_would_not_count_never_takes_the_name() -> None:
         core.offer(tv("a", 0.1, stamp=t, seq=i + 1, instance="old"), t)
         core.offer(tv("a", 0.0, stamp=t, seq=i + 1, instance="new", space=wrong), t)
         r = core.cycle(t, ORIGIN)
-        assert r.valid == ["a"] and r.command == pytest.approx(0.1, abs=2e-3)
+        assert r.valid == ["a"]
+        assert r.command == pytest.approx(0.1, abs=2e-3)
         (waiting,) = r.report.candidates
         assert (waiting.name, waiting.instance, waiting.status) == ("a", "new", "space")
-    assert core.latest["a"].msg.header.instance == "old" and core.store.handovers == 0
+    assert core.latest["a"].msg.header.instance == "old"
+    assert core.store.handovers == 0
     later = t + 2 * NS  # the replacement stopped: it is dropped once its vote is stale
     core.offer(tv("a", 0.1, stamp=later, seq=99, instance="old"), later)
     assert core.cycle(later, ORIGIN).report.candidates == []
@@ -197,26 +207,68 @@ def test_speed_min_of_max_and_bins() -> None:
     bins.offer(SpeedVotes(header=h("a"), space=spec, votes=pack_f32(v)), T0)
     bins.offer(SpeedVotes(header=h("limit"), max_speed=0.3), T0)  # not a bins vote
     r = bins.cycle(T0, None)
-    assert (
-        r.command == pytest.approx(1.0)
-        and {b.name: b.status for b in r.report.behaviors}["limit"] == "space"
-    )
+    assert r.command == pytest.approx(1.0)
+    assert {b.name: b.status for b in r.report.behaviors}["limit"] == "space"
+
+
+@pytest.mark.parametrize(("min_speed", "expected"), [(0.0, 0.0), (-0.5, -0.4), (-0.2, -0.2)])
+def test_a_negative_maximum_reverses_only_as_far_as_min_speed(
+    min_speed: float, expected: float
+) -> None:
+    core = SpeedCore("speed", ArbiterConfig(max_speed=2.0, min_speed=min_speed))
+    h = lambda n: VoteHeader(source=n, seq=1, stamp_ns=T0, pose=ORIGIN)  # noqa: E731
+    core.offer(SpeedVotes(header=h("cruise"), max_speed=1.5), T0)
+    core.offer(SpeedVotes(header=h("reverse"), max_speed=-0.4), T0)
+    assert core.cycle(T0, None).command == pytest.approx(expected)
+    assert core.space.lo == min_speed
+
+
+def test_min_speed_above_zero_is_refused() -> None:
+    with pytest.raises(ValueError, match="min_speed"):
+        ArbiterConfig(min_speed=0.1)
+
+
+@contextlib.asynccontextmanager
+async def on_arrival_turn_arbiter() -> AsyncIterator[tuple[ArbiterNode, Bus]]:
+    """An on-arrival turn arbiter in namespace ``t`` over the in-memory transport, and
+    a bus beside it; running once the context is entered."""
+    net = MemoryNetwork()
+    arb = ArbiterNode("turn", ns="t", kind="turn", rate_hz=1.0, on_arrival=True, min_interval_s=0.0)
+    task = asyncio.create_task(serve(arb, MemoryTransport(net), clock=ManualClock(T0)))
+    try:
+        await wait_for(lambda: hasattr(arb, "_wake"), what="arbiter running")
+        yield arb, Bus(MemoryTransport(net))
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
 
 
 async def test_on_arrival_arbiter_fuses_as_votes_come() -> None:
-    net = MemoryNetwork()
-    clock = ManualClock(T0)
-    arb = ArbiterNode("turn", ns="t", kind="turn", rate_hz=1.0, on_arrival=True, min_interval_s=0.0)
-    task = asyncio.create_task(serve(arb, MemoryTransport(net), clock=clock))
-    bus = Bus(MemoryTransport(net))
-    cmds = bus.subscribe("damn/t/cmd/turn", TurnCommand)
-    reports = bus.subscribe("damn/t/report/turn", ArbiterReport)
-    pub = bus.publisher("damn/t/votes/turn/a", TurnVotes)
-    await wait_for(lambda: hasattr(arb, "_wake"), what="arbiter running")
-    for i, desired in enumerate((0.05, -0.05, 0.1)):
-        pub.publish(tv("a", desired, seq=i + 1, stamp=T0 + i))
-        _, cmd = await asyncio.wait_for(cmds.recv(), 5)  # no clock tick needed
-        assert cmd.curvature == pytest.approx(desired, abs=2e-3)
-    assert reports.drain()
-    task.cancel()
-    await asyncio.gather(task, return_exceptions=True)
+    async with on_arrival_turn_arbiter() as (_arb, bus):
+        cmds = bus.subscribe("damn/t/cmd/turn", TurnCommand)
+        reports = bus.subscribe("damn/t/report/turn", ArbiterReport)
+        pub = bus.publisher("damn/t/votes/turn/a", TurnVotes)
+        for i, desired in enumerate((0.05, -0.05, 0.1)):
+            pub.publish(tv("a", desired, seq=i + 1, stamp=T0 + i))
+            _, cmd = await asyncio.wait_for(cmds.recv(), 5)  # no clock tick needed
+            assert cmd.curvature == pytest.approx(desired, abs=2e-3)
+        assert reports.drain()
+
+
+async def test_another_behaviors_vote_on_a_key_is_refused_and_degrades_the_arbiter() -> None:
+    """A vote whose source is not the behavior its key names (what a stale Zenoh key
+    mapping delivers after a reconnect) is refused as ``key`` and the arbiter's status
+    says it is degraded; a vote on its own key still counts."""
+    async with on_arrival_turn_arbiter() as (arb, bus):
+        cmds = bus.subscribe("damn/t/cmd/turn", TurnCommand)
+        assert arb.health() == "ok"
+        bus.publisher("damn/t/votes/turn/avoid", TurnVotes).publish(tv("seek", 0.1))
+        await wait_for(lambda: arb.stores[0].refused["key"] == 1, what="the vote refused as key")
+        assert arb.stores[0].kept == {}
+        assert arb.health() == (
+            "degraded: TurnVotes from 'seek' on damn/t/votes/turn/avoid "
+            "(expects TurnVotes from 'avoid')"
+        )
+        bus.publisher("damn/t/votes/turn/seek", TurnVotes).publish(tv("seek", 0.1, seq=2))
+        _, cmd = await asyncio.wait_for(cmds.recv(), 5)
+        assert cmd.curvature == pytest.approx(0.1, abs=2e-3)

@@ -47,7 +47,8 @@ async def test_fusion_liveliness_ttl_pose_future(port: int, tmp_path: Path) -> N
             rep = await reports.wait(
                 lambda r: statuses(r) == {"b1": "valid", "b2": "valid"}, what="b1+b2 valid"
             )
-            assert rep.status == "ok" and rep.command == pytest.approx(0.0330, abs=5e-5)
+            assert rep.status == "ok"
+            assert rep.command == pytest.approx(0.0330, abs=5e-5)
             assert set(rep.latency_s) == {"b1", "b2"}
             await cmds.wait(lambda m: m.curvature == pytest.approx(0.0330, abs=5e-5))
 
@@ -83,7 +84,8 @@ async def test_fusion_liveliness_ttl_pose_future(port: int, tmp_path: Path) -> N
                 what="far=pose, ahead=future",
             )
             assert set(rep.latency_s) == {"b2", "b3"}
-            assert rep.command is not None and rep.command < 0  # b3 (-0.1) and b2 (0.0) only
+            assert rep.command is not None
+            assert rep.command < 0  # b3 (-0.1) and b2 (0.0) only
         finally:
             state.cancel()
             reports.close()
@@ -99,7 +101,8 @@ async def test_no_valid_votes_is_explicit(port: int, tmp_path: Path) -> None:
         try:
             c.node(ARBITER, "turn", rate_hz=20)
             rep = await reports.wait(lambda r: r.seq >= 3, what="three reports")
-            assert rep.status == "no_valid_votes" and rep.command is None
+            assert rep.status == "no_valid_votes"
+            assert rep.command is None
             assert rep.chosen_bin == -1
             assert cmds.items == []
         finally:

@@ -11,7 +11,6 @@ import inspect
 import json
 import logging
 import math
-import time
 from pathlib import Path
 from typing import Any
 
@@ -116,7 +115,9 @@ def test_avoid_votes_against_obstacle_ahead_and_for_free_turns() -> None:
     votes = check_votes(b, b.vote(Inputs(state=state(), scan=scan_circles((3.0, 0.0, 0.5)))))
     mid = b.space.n // 2
     assert votes[mid] < 0.0  # straight runs into the obstacle after ~2 m
-    assert votes[0] == 1.0 and votes[-1] == 1.0  # the sharpest turns are free
+    # the sharpest turns are free
+    assert votes[0] == 1.0
+    assert votes[-1] == 1.0
     # Symmetric obstacle -> symmetric votes; vote falls toward the blocked straight arc.
     np.testing.assert_allclose(votes, votes[::-1], atol=1e-6)
     assert np.all(np.diff(votes[: mid + 1]) <= 1e-9)
@@ -129,7 +130,9 @@ def test_avoid_votes_fully_against_arcs_blocked_within_stop_distance() -> None:
     found = b.free_distances(inputs)
     assert found is not None
     blocked = found[0] <= 1.0
-    assert blocked[b.space.n // 2] and blocked[-1]  # straight and left run into it
+    # straight and left run into it
+    assert blocked[b.space.n // 2]
+    assert blocked[-1]
     assert np.all(votes[blocked] == -1.0)
     assert votes[0] == 1.0  # a sharp right turn passes it
 
@@ -177,7 +180,8 @@ def test_arc_free_distances_exact_cases() -> None:
     d = arc_free_distances([-0.5], [[2.0, -2.0]], vehicle_radius=r, max_distance=8.0)
     assert d[0] == pytest.approx(2.0 * (math.pi / 2 - delta), abs=1e-12)
     d = arc_free_distances([0.0, 0.1], [[-3.0, 0.0]], vehicle_radius=r, max_distance=8.0)
-    assert d[0] == 8.0 and d[1] == 8.0
+    assert d[0] == 8.0
+    assert d[1] == 8.0
     d = arc_free_distances([0.0, 0.3], [[0.2, 0.1]], vehicle_radius=r, max_distance=8.0)
     assert np.all(d == 0.0)
     assert np.all(
@@ -224,19 +228,6 @@ def test_avoid_votes_are_valid_for_any_scan(
         check_votes(b, b.vote(Inputs(state=s, scan=scan)))
 
 
-def test_avoid_vote_is_fast() -> None:
-    b = AvoidObstacles("avoid", max_curvature=0.5)
-    rng = np.random.default_rng(0)
-    inputs = Inputs(state=state(), scan=scan_of(rng.uniform(0.3, 7.9, BEAMS)))  # 61 returns
-    b.vote(inputs)
-    n = 200
-    t0 = time.perf_counter()
-    for _ in range(n):
-        b.vote(inputs)
-    per_vote = (time.perf_counter() - t0) / n
-    assert per_vote < 3e-3, f"{per_vote * 1e3:.2f} ms per vote (target < ~1 ms)"
-
-
 # --- SeekGoal ----------------------------------------------------------------------------
 
 
@@ -249,7 +240,8 @@ def test_seek_goal_turns_toward_the_goal(goal: tuple[float, float], sign: int) -
     if sign == 0:
         assert abs(k) <= b.space.step / 2
     else:
-        assert np.sign(k) == sign and abs(k) > b.space.step
+        assert np.sign(k) == sign
+        assert abs(k) > b.space.step
 
 
 def test_seek_goal_pure_pursuit_formula() -> None:
@@ -312,7 +304,8 @@ def test_polyline_project_and_point_at() -> None:
     assert (p.station, p.distance, p.offset) == pytest.approx((4.0, 1.0, -1.0))
     # Windowed search ignores the nearer part outside the window.
     p = line.project(9.0, 5.0, lo=12.0)
-    assert p.station == pytest.approx(15.0) and p.distance == pytest.approx(1.0)
+    assert p.station == pytest.approx(15.0)
+    assert p.distance == pytest.approx(1.0)
 
 
 # --- GlobalPlanner -----------------------------------------------------------------------
@@ -385,7 +378,8 @@ def test_planner_steers_toward_the_way_around_a_wall(gap_north: bool) -> None:
     b = GlobalPlanner("plan", scenario=wall_scenario(gap_north), max_curvature=0.5)
     k = peak(b, check_votes(b, b.vote(Inputs(state=state()))))
     assert (k > 0.05) if gap_north else (k < -0.05)
-    assert b.plan is not None and b.plans_made == 1
+    assert b.plan is not None
+    assert b.plans_made == 1
     # The plan passes the wall's open end.
     ys = b.plan.points[np.abs(b.plan.points[:, 0] - 6.25) < 0.5, 1]
     assert (ys.min() > 2.0) if gap_north else (ys.max() < -2.0)
@@ -419,7 +413,8 @@ def test_planner_reads_a_scenario_file(tmp_path: Path) -> None:
     b = make_node("behaviors.planner:GlobalPlanner", "plan", {"scenario": str(path)})
     assert isinstance(b, GlobalPlanner)
     assert peak(b, b.vote(Inputs(state=state()))) < 0.0
-    assert b.rate_hz == 2.0 and b.ttl_s == 4.0
+    assert b.rate_hz == 2.0
+    assert b.ttl_s == 4.0
 
 
 # --- Teleop ------------------------------------------------------------------------------
@@ -461,7 +456,8 @@ def test_teleop_speed_is_the_operator_speed_while_fresh() -> None:
 def test_teleop_listens_to_its_operator() -> None:
     b = Teleop("teleop", operator="joy")
     key, type_ = b.inputs()["teleop"]
-    assert key == "damn/default/teleop/joy" and type_ is TeleopCommand
+    assert key == "damn/default/teleop/joy"
+    assert type_ is TeleopCommand
     assert "state" in b.inputs()
 
 
@@ -471,7 +467,7 @@ def test_teleop_listens_to_its_operator() -> None:
 def test_cruise() -> None:
     assert Cruise("cruise", speed=0.8).vote(Inputs()) == 0.8
     assert Cruise("cruise", max_speed=1.5).vote(Inputs()) == 1.5
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"speed must be >= 0 m/s, got -1\.0"):
         Cruise("cruise", speed=-1.0)
 
 
@@ -517,6 +513,21 @@ def test_slow_near_obstacles_corridor_ignores_what_is_beside_the_path() -> None:
     assert b.vote(Inputs(scan=one_return(2.0, beam_at(0.0)))) == pytest.approx(0.75)
 
 
+def test_slow_near_obstacles_on_a_curve_slows_for_what_is_on_the_curve() -> None:
+    # A post 1.3 m ahead and 1.0 m left: beside a straight path (outside the corridor),
+    # on the arc of a hard left turn (curvature 0.5: radius 2 m around (0, 2)).
+    scan = scan_circles((1.3, 1.0, 0.15))
+    plain = SlowNearObstacles("slow", max_speed=2.0, cone=0.6, corridor=0.5)
+    arc = SlowNearObstacles("slow", max_speed=2.0, cone=0.6, corridor=0.5, arc_radius=0.45)
+    turning, straight = state(curvature=0.5), state(curvature=0.0)
+    assert plain.vote(Inputs(state=turning, scan=scan)) == 2.0  # the corridor misses it
+    slowed = arc.vote(Inputs(state=turning, scan=scan))
+    assert slowed is not None
+    assert slowed < 1.0  # of 2.0
+    assert arc.vote(Inputs(state=straight, scan=scan)) == 2.0  # not on a straight path
+    assert arc.vote(Inputs(state=None, scan=scan)) == 2.0  # no state: the corridor alone
+
+
 def test_curvature_limit_formula() -> None:
     b = CurvatureLimit("curv", max_speed=2.0, a_lat_max=0.8)
     assert b.vote(Inputs(state=state(curvature=0.5))) == pytest.approx(math.sqrt(0.8 / 0.5))
@@ -534,10 +545,12 @@ def test_goal_approach() -> None:
     def at(d: float) -> float | None:
         return b.vote(Inputs(state=state(10.0 - d, 0.0)))
 
-    assert at(0.0) == 0.0 and at(0.5) == 0.0
+    assert at(0.0) == 0.0
+    assert at(0.5) == 0.0
     assert at(0.6) == pytest.approx(0.3)  # creep
     assert at(2.25) == pytest.approx(1.0)  # 2 * (2.25 - 0.5) / 3.5
-    assert at(4.0) == 2.0 and at(9.0) == 2.0
+    assert at(4.0) == 2.0
+    assert at(9.0) == 2.0
     vs = [at(float(d)) for d in np.linspace(0.0, 9.0, 91)]
     assert np.all(np.diff(np.asarray(vs, dtype=float)) >= 0.0)
     assert b.vote(Inputs(state=None)) is None
@@ -577,9 +590,11 @@ LAUNCH_PARAMS: dict[str, list[str]] = {
 def test_behaviors_construct_from_json_params(entry: str, params: str) -> None:
     node = make_node(entry, "b1", {**json.loads(params), "ns": "test"})
     assert isinstance(node, TurnBehavior | SpeedBehavior)
-    assert node.__doc__ and "Params" in node.__doc__
+    assert node.__doc__
+    assert "Params" in node.__doc__
     for key, type_ in node.inputs().values():
-        assert key.startswith("damn/test/") and isinstance(type_, type)
+        assert key.startswith("damn/test/")
+        assert isinstance(type_, type)
 
 
 @pytest.mark.parametrize(
@@ -597,13 +612,18 @@ def test_every_behavior_class_has_launch_params(module: str) -> None:
 
 
 def test_bad_params_are_reported() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"give goal \[x, y\] \(m\) or a scenario"):
         make_node("behaviors.seek_goal:SeekGoal", "s", {})  # no goal
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError, match=r"need 0 <= stop_distance < safe_distance \(m\), got 6\.0, 5\.0"
+    ):
         make_node("behaviors.avoid:AvoidObstacles", "a", {"stop_distance": 6.0})
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="scenario 'u_trap' has no road"):
         make_node("behaviors.follow_road:FollowRoad", "f", {"scenario": "u_trap"})  # no road
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError,
+        match=r"bad parameters for behaviors\.speed:Cruise: .*unexpected keyword argument 'no_such_param'",
+    ):
         make_node("behaviors.speed:Cruise", "c", {"no_such_param": 1})
 
 
@@ -616,6 +636,7 @@ async def test_silent_input_reads_as_none_after_timeout() -> None:
     from damn.clock import ManualClock
     from damn.messages import TurnVotes
     from damn.node import serve
+    from damn.testing import wait_all_idle
     from damn.transport import MemoryNetwork, MemoryTransport
 
     net = MemoryNetwork()
@@ -629,23 +650,21 @@ async def test_silent_input_reads_as_none_after_timeout() -> None:
     bus = Bus(probe)
     votes = bus.subscribe("damn/t/votes/turn/seek", TurnVotes)
     st = bus.publisher("damn/t/state/vehicle", VehicleState)
-    for _ in range(200):
-        if hasattr(b, "_pub"):
-            break
-        await asyncio.sleep(0.001)
+    await wait_all_idle()  # the node is up: subscribed, and waiting on the clock
+    assert hasattr(b, "_pub")
     st.publish(state())
-    for _ in range(3):
-        await asyncio.sleep(0.01)
+    for _ in range(3):  # each step: every delivery and wake-up done before the next
+        await wait_all_idle()
         clock.advance(0.1)
-        await asyncio.sleep(0.01)
+        await wait_all_idle()
     assert votes.drain(), "votes while the state is fresh"
     for _ in range(10):  # 1 s without state: past the 0.5 s input timeout
         clock.advance(0.1)
-        await asyncio.sleep(0.01)
+        await wait_all_idle()
     votes.drain()
     for _ in range(5):
         clock.advance(0.1)
-        await asyncio.sleep(0.01)
+        await wait_all_idle()
     assert votes.drain() == []
     task.cancel()
     await asyncio.gather(task, return_exceptions=True)

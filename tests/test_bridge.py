@@ -53,7 +53,8 @@ def test_limits_rate_steps() -> None:
     lim = Limits(max_accel=1.0, max_curvature_rate=0.2)
     assert lim.decel == 2.0
     k, v = lim.step((0.0, 0.0), (0.1, 1.0), PERIOD)
-    assert k == pytest.approx(0.01) and v == pytest.approx(0.05)
+    assert k == pytest.approx(0.01)
+    assert v == pytest.approx(0.05)
     k, v = lim.step((0.1, 1.0), (0.1, 0.0), PERIOD)  # slowing uses max_decel
     assert v == pytest.approx(0.9)
     _, v = Limits(max_accel=1.0, max_decel=0.5).step((0.0, 1.0), (0.0, 0.0), PERIOD)
@@ -77,7 +78,8 @@ def test_limits_rate_steps() -> None:
     ],
 )
 def test_limits_refuse_bad_values(bad: dict[str, float]) -> None:
-    with pytest.raises(ValueError):
+    (field,) = bad
+    with pytest.raises(ValueError, match=f"^{field} must be a finite number >= 0, got "):
         Limits(**bad)
 
 
@@ -133,7 +135,8 @@ class Rig:
             serve(self.bridge, self.bt, clock=self.clock)
         )
         await self.settle()
-        assert self.driver.opened and len(self.driver.sends) == 1  # first cycle at once
+        assert self.driver.opened
+        assert len(self.driver.sends) == 1  # first cycle at once
 
     async def settle(self) -> None:
         await wait_all_idle()  # every delivery made, every woken task run
@@ -192,7 +195,8 @@ async def test_watchdog_stops_after_deadline_keeps_stopping_and_resumes() -> Non
     async with rig(deadline_s=0.5) as r:
         await r.drive(0.1, 1.0)
         await r.tick()
-        assert r.driver.last == (0.1, 1.0) and r.bridge.state.mode == "driving"
+        assert r.driver.last == (0.1, 1.0)
+        assert r.bridge.state.mode == "driving"
         # 0.5 s = 10 periods after arrival the command is still fresh ...
         await r.tick(9)
         assert r.driver.last == (0.1, 1.0)
@@ -210,7 +214,8 @@ async def test_watchdog_stops_after_deadline_keeps_stopping_and_resumes() -> Non
         # fresh commands resume driving
         await r.drive(-0.05, 0.8)
         await r.tick()
-        assert r.bridge.state.mode == "driving" and r.driver.last == (-0.05, 0.8)
+        assert r.bridge.state.mode == "driving"
+        assert r.driver.last == (-0.05, 0.8)
         await r.tick(20)
         assert r.bridge.counters.stops_by_watchdog == 2
 
@@ -232,8 +237,10 @@ async def test_estop_latches_through_drive_commands_until_released() -> None:
         n = len(r.driver.sends)
         await r.estop(True)
         # the stop goes out at once, before the next cycle
-        assert len(r.driver.sends) == n + 1 and r.driver.last == (0.1, 0.0)
-        assert r.bridge.state.mode == "estop" and r.bridge.latched
+        assert len(r.driver.sends) == n + 1
+        assert r.driver.last == (0.1, 0.0)
+        assert r.bridge.state.mode == "estop"
+        assert r.bridge.latched
         for _ in range(30):  # fresh drive commands do not release it
             await r.drive(0.1, 1.0)
             await r.tick()
@@ -245,10 +252,12 @@ async def test_estop_latches_through_drive_commands_until_released() -> None:
         # an explicit release: no motion until a command arrives after it
         await r.estop(False)
         await r.tick(3)
-        assert r.bridge.state.mode == "idle" and r.driver.last[1] == 0.0
+        assert r.bridge.state.mode == "idle"
+        assert r.driver.last[1] == 0.0
         await r.drive(0.1, 1.0)
         await r.tick()
-        assert r.bridge.state.mode == "driving" and r.driver.last == (0.1, 1.0)
+        assert r.bridge.state.mode == "driving"
+        assert r.driver.last == (0.1, 1.0)
         assert r.bridge.counters.estop_released == 1
 
 
@@ -256,7 +265,8 @@ async def test_start_estopped_needs_a_release() -> None:
     async with rig(start_estopped=True) as r:
         await r.drive(0.1, 1.0)
         await r.tick(3)
-        assert r.bridge.state.mode == "estop" and r.driver.last[1] == 0.0
+        assert r.bridge.state.mode == "estop"
+        assert r.driver.last[1] == 0.0
         await r.estop(False)
         await r.drive(0.1, 1.0)
         await r.tick()
@@ -276,8 +286,10 @@ async def test_limits_and_rate_limits_apply_per_cycle() -> None:
         steps_k = [b - a for a, b in itertools.pairwise(ks)]
         assert max(steps_v) == pytest.approx(1.0 * PERIOD)  # max_accel / rate
         assert max(steps_k) == pytest.approx(0.2 * PERIOD)
-        assert min(steps_v) >= 0 and min(steps_k) >= 0
-        assert vs[-1] == pytest.approx(1.0) and ks[-1] == pytest.approx(0.2)
+        assert min(steps_v) >= 0
+        assert min(steps_k) >= 0
+        assert vs[-1] == pytest.approx(1.0)
+        assert ks[-1] == pytest.approx(0.2)
         # slowing down is limited by max_decel (default 2 * max_accel)
         await r.drive(0.2, 0.0)
         await r.tick()
@@ -292,21 +304,27 @@ async def test_on_arrival_sends_each_command_at_once_and_keeps_the_safety_rules(
     async with rig(on_arrival=True, deadline_s=0.5) as r:
         n = len(r.driver.sends)
         await r.drive(0.1, 1.0)  # no tick: the command goes out as it arrives
-        assert len(r.driver.sends) == n + 1 and r.driver.last == (0.1, 1.0)
-        assert r.bridge.state.mode == "driving" and r.bridge.counters.forwards == 1
+        assert len(r.driver.sends) == n + 1
+        assert r.driver.last == (0.1, 1.0)
+        assert r.bridge.state.mode == "driving"
+        assert r.bridge.counters.forwards == 1
         await r.tick()  # the cycle still runs and repeats it
-        assert len(r.driver.sends) == n + 2 and r.driver.last == (0.1, 1.0)
+        assert len(r.driver.sends) == n + 2
+        assert r.driver.last == (0.1, 1.0)
         # the watchdog still stops a stale stream on the cycle
         await r.tick(10)
-        assert r.bridge.state.mode == "watchdog_stop" and r.driver.last == (0.1, 0.0)
+        assert r.bridge.state.mode == "watchdog_stop"
+        assert r.driver.last == (0.1, 0.0)
         # an e-stop latches; commands while latched are not forwarded
         await r.estop(True)
         sends = len(r.driver.sends)
         await r.drive(0.1, 1.0)
-        assert len(r.driver.sends) == sends and r.bridge.counters.forwards == 1
+        assert len(r.driver.sends) == sends
+        assert r.bridge.counters.forwards == 1
         await r.estop(False)
         await r.drive(-0.1, 0.5)
-        assert r.driver.last == (-0.1, 0.5) and r.bridge.counters.forwards == 2
+        assert r.driver.last == (-0.1, 0.5)
+        assert r.bridge.counters.forwards == 2
         assert r.bridge.info()["on_arrival"] == "1"
 
 
@@ -346,11 +364,13 @@ async def test_garbage_and_non_finite_never_move_the_vehicle() -> None:
             r.raw_drive.put(payload)  # "latest" delivery: one at a time, or only the last counts
             await r.tick()
         assert all(s[2] == 0.0 for s in r.driver.sends)
-        assert r.bridge.state.mode == "idle" and r.bridge.counters.commands == 0
+        assert r.bridge.state.mode == "idle"
+        assert r.bridge.counters.commands == 0
         assert r.bridge.stats.decode_errors["nonfinite"] == 2
         # the bridge's own guard: a non-finite command handed in directly is refused
         bad = DriveCommand(source="x", seq=2, stamp_ns=0, curvature=math.nan, speed=1.0)
-        assert r.bridge.submit(bad) is False and r.bridge.counters.rejected == 1
+        assert r.bridge.submit(bad) is False
+        assert r.bridge.counters.rejected == 1
         # garbage does not keep the watchdog fed either
         await r.drive(0.0, 1.0)
         await r.tick()
@@ -359,7 +379,8 @@ async def test_garbage_and_non_finite_never_move_the_vehicle() -> None:
             r.raw_drive.put(nan_cmd)
             r.bridge.submit(bad)
             await r.tick()
-        assert r.bridge.state.mode == "watchdog_stop" and r.driver.last[1] == 0.0
+        assert r.bridge.state.mode == "watchdog_stop"
+        assert r.driver.last[1] == 0.0
 
 
 async def test_state_is_republished_and_teardown_stops_and_closes() -> None:
@@ -371,11 +392,14 @@ async def test_state_is_republished_and_teardown_stops_and_closes() -> None:
         r.driver.states.append(bad)
         await r.tick(2)
         _, got = await asyncio.wait_for(states.recv(), 1.0)
-        assert got == st and r.bridge.counters.states == 1 and r.bridge.counters.bad_states == 1
+        assert got == st
+        assert r.bridge.counters.states == 1
+        assert r.bridge.counters.bad_states == 1
         await r.drive(0.1, 1.0)
         await r.tick()
         assert r.driver.last == (0.1, 1.0)
-    assert r.driver.closed and r.driver.last == (0.1, 0.0)
+    assert r.driver.closed
+    assert r.driver.last == (0.1, 0.0)
     assert isinstance(r.bridge.state, BridgeState)
 
 
@@ -384,14 +408,17 @@ def test_driver_selection_and_parameters() -> None:
     from bridges.vehicle import VehicleBridge as Stock
 
     b = make_node("bridges.vehicle:VehicleBridge", "b", {"driver": "sim", "device": "car"})
-    assert isinstance(b, Stock) and isinstance(b.driver, SimDriver) and b.driver.device == "car"
+    assert isinstance(b, Stock)
+    assert isinstance(b.driver, SimDriver)
+    assert b.driver.device == "car"
     b2 = make_node("damn.bridge:VehicleBridge", "b", {"driver": "bridges.drivers.sim:SimDriver"})
-    assert isinstance(b2, VehicleBridge) and isinstance(b2.driver, SimDriver)
+    assert isinstance(b2, VehicleBridge)
+    assert isinstance(b2.driver, SimDriver)
     with pytest.raises(ValueError, match="unknown driver"):
         make_node("damn.bridge:VehicleBridge", "b", {"driver": "sim"})
     with pytest.raises(ValueError, match="bad parameters"):
         make_node("bridges.vehicle:VehicleBridge", "b", {"driver": "sim", "no_such": 1})
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="deadline_s must be > 0, got 0"):
         VehicleBridge("b", driver=RecordingDriver(), deadline_s=0)
 
 
@@ -399,18 +426,22 @@ def test_mavlink_mappings() -> None:
     from bridges.drivers.mavlink import Telemetry, ned_to_world, setpoint
 
     vx, vy, yaw_rate = setpoint(0.2, 1.0)
-    assert (vx, vy) == (1.0, 0.0) and yaw_rate == pytest.approx(-0.2)  # left = CCW = -yaw rate
+    assert (vx, vy) == (1.0, 0.0)
+    assert yaw_rate == pytest.approx(-0.2)  # left = CCW = -yaw rate
     x, y, th = ned_to_world(3.0, 4.0, 0.0)  # 3 m north, 4 m east, facing north
-    assert (x, y) == (4.0, 3.0) and th == pytest.approx(math.pi / 2)
+    assert (x, y) == (4.0, 3.0)
+    assert th == pytest.approx(math.pi / 2)
     tel = Telemetry(local=(0.0, 0.0, 0.0, 2.0), attitude=(math.pi / 2, -0.4))  # facing east
     st = tel.state(7, "odom")
     assert st is not None
     assert st.pose.theta == pytest.approx(0.0, abs=1e-12)
-    assert st.speed == pytest.approx(2.0) and st.curvature == pytest.approx(0.2)
+    assert st.speed == pytest.approx(2.0)
+    assert st.curvature == pytest.approx(0.2)
     # GPS fallback: position relative to the first fix, heading from hdg
     gps = Telemetry(global_pos=(47.0 + 1e-5, 8.0, 0.0, 0.0, 0.0), origin=(47.0, 8.0))
     st = gps.state(7, "odom")
-    assert st is not None and st.pose.x == pytest.approx(0.0)
+    assert st is not None
+    assert st.pose.x == pytest.approx(0.0)
     assert st.pose.y == pytest.approx(1.113, abs=1e-3)
     assert Telemetry(local=(0, 0, 0, 0)).state(7, "odom") is None  # no heading yet
 
@@ -421,13 +452,16 @@ def test_ros2_twist_and_odometry_codec() -> None:
 
     store = typestore()
     data = encode_twist(store, 1.0, 0.2)
-    assert len(data) == 52 and data[:4] == b"\x00\x01\x00\x00"
+    assert len(data) == 52
+    assert data[:4] == b"\x00\x01\x00\x00"
     msg = store.deserialize_cdr(data, "geometry_msgs/msg/Twist")
     assert (msg.linear.x, msg.angular.z) == (1.0, 0.2)
     odom = _odometry(store, x=1.0, y=2.0, yaw=0.5, v=1.0, w=0.1)
     st = odometry_to_state(store.deserialize_cdr(odom, ODOMETRY), 9)
-    assert (st.pose.x, st.pose.y) == (1.0, 2.0) and st.pose.theta == pytest.approx(0.5)
-    assert st.speed == 1.0 and st.curvature == pytest.approx(0.1)
+    assert (st.pose.x, st.pose.y) == (1.0, 2.0)
+    assert st.pose.theta == pytest.approx(0.5)
+    assert st.speed == 1.0
+    assert st.curvature == pytest.approx(0.1)
 
 
 def _odometry(store: Any, *, x: float, y: float, yaw: float, v: float, w: float) -> bytes:
@@ -494,7 +528,8 @@ async def test_sim_driver_moves_fake_hardware_and_watchdog_stops_it(
     port: int, tmp_path: Path
 ) -> None:
     async with open_cluster(port, tmp_path) as c:
-        assert c.bus is not None and c.transport is not None
+        assert c.bus is not None
+        assert c.transport is not None
         hw_cmds = Collector(c.bus, c.topics.hw("vehicle", "cmd"), DriveCommand)
         states = Collector(c.bus, c.topics.state("vehicle"), VehicleState)
         c.node("bridges.drivers.sim:FakeHardware", "hw")
@@ -517,7 +552,8 @@ async def test_sim_driver_moves_fake_hardware_and_watchdog_stops_it(
         assert all(m.speed == 0.0 for m in hw_cmds.messages[first_stop - 1 :])
         assert hw_cmds.messages[-1].curvature == pytest.approx(0.2)  # held
         info = await bridge_info(c.transport)
-        assert info["mode"] == "watchdog_stop" and int(info["stops_by_watchdog"]) == 1
+        assert info["mode"] == "watchdog_stop"
+        assert int(info["stops_by_watchdog"]) == 1
         # e-stop over the network latches it even when commands come again
         estop = c.bus.publisher(c.topics.estop, EStop)
         estop.publish(EStop(engaged=True, source="test", stamp_ns=0, reason="integration"))
@@ -539,7 +575,8 @@ async def test_sim_driver_moves_fake_hardware_and_watchdog_stops_it(
 async def _mavlink_closed_loop(
     c: Any, bridge_connection: str, log: Path, extra_wait: str = ""
 ) -> None:
-    assert c.bus is not None and c.transport is not None
+    assert c.bus is not None
+    assert c.transport is not None
     states = Collector(c.bus, c.topics.state("vehicle"), VehicleState)
     c.node(
         "bridges.vehicle:VehicleBridge",
@@ -560,8 +597,10 @@ async def _mavlink_closed_loop(
             what="accepted setpoints at full speed",
         )
         sp = next(s for s in setpoints(log) if s["accepted"] and s["vx"] > 0.99)
-        assert sp["frame"] == 8 and sp["type_mask"] == 1511
-        assert sp["vx"] == pytest.approx(1.0) and sp["vy"] == 0.0
+        assert sp["frame"] == 8
+        assert sp["type_mask"] == 1511
+        assert sp["vx"] == pytest.approx(1.0)
+        assert sp["vy"] == 0.0
         assert sp["yaw_rate"] == pytest.approx(-0.2)  # NED: a left (CCW) turn is negative
         moved = await states.wait(
             lambda s: math.hypot(s.pose.x - start.x, s.pose.y - start.y) > 0.5,
@@ -580,7 +619,8 @@ async def _mavlink_closed_loop(
     tail = setpoints(log)[-5:]
     assert all(s["vx"] == 0.0 and s["accepted"] for s in tail)
     info = await bridge_info(c.transport)
-    assert info["driver.vehicle_mode"] == "15" and info["driver.vehicle_armed"] == "1"
+    assert info["driver.vehicle_mode"] == "15"
+    assert info["driver.vehicle_armed"] == "1"
     assert info["mode"] == "watchdog_stop"
 
 
@@ -656,7 +696,8 @@ async def test_ros2_driver_publishes_twist_cdr_and_reads_odometry(
 
     store = typestore()
     async with open_cluster(port, tmp_path) as c:
-        assert c.bus is not None and c.transport is not None
+        assert c.bus is not None
+        assert c.transport is not None
         raw = c.transport.subscribe("cmd_vel", capacity=100_000)
         states = Collector(c.bus, c.topics.state("vehicle"), VehicleState)
         c.node(
@@ -686,22 +727,79 @@ async def test_ros2_driver_publishes_twist_cdr_and_reads_odometry(
             payload = next(
                 p for p in got if store.deserialize_cdr(p, "geometry_msgs/msg/Twist").linear.x > 0.5
             )
-            assert len(payload) == 52 and payload[:4] == bytes([0, 1, 0, 0])
+            assert len(payload) == 52
+            assert payload[:4] == bytes([0, 1, 0, 0])
             tw = moving()[-1]
-            assert tw.linear.x == pytest.approx(1.0) and tw.angular.z == pytest.approx(0.2)
+            assert tw.linear.x == pytest.approx(1.0)
+            assert tw.angular.z == pytest.approx(0.2)
             assert (tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y) == (0, 0, 0, 0)
             odom_pub = c.transport.publisher("odom")
             odom_pub.put(_odometry(store, x=3.0, y=-1.0, yaw=1.0, v=1.0, w=0.2))
             st = await states.wait(lambda s: s.pose.x == 3.0, what="state from odometry")
-            assert st.pose.y == -1.0 and st.pose.theta == pytest.approx(1.0)
+            assert st.pose.y == -1.0
+            assert st.pose.theta == pytest.approx(1.0)
             odom_pub.put(b"garbage")
         finally:
             driver.cancel()
         n = len(got)
         await wait_for(lambda: len(got) >= n + 15, what="more Twists after commands stopped")
         last = store.deserialize_cdr(got[-1], "geometry_msgs/msg/Twist")
-        assert last.linear.x == 0.0 and last.angular.z == 0.0
+        assert last.linear.x == 0.0
+        assert last.angular.z == 0.0
         info = await bridge_info(c.transport)
         assert info["driver.odom_bad"] == "1"
         reader.cancel()
         raw.close()
+
+
+async def test_ros2_twist_stamped_on_a_zenoh_key_carries_the_bridge_clock() -> None:
+    """``message="TwistStamped"`` on the zenoh-bridge-ros2dds key: header stamp = the bridge
+    clock at the send, the configured frame_id; decoded by rosbags and, when installed,
+    by ROS 2's own deserializer."""
+    pytest.importorskip("rosbags")
+    from bridges.drivers.ros2 import TWIST_STAMPED, Ros2Driver, typestore
+
+    store = typestore()
+    net = MemoryNetwork()
+    clock = ManualClock(start_ns=1_700_000_000 * NS + 250_000_000)
+    drv = Ros2Driver(message="TwistStamped", frame_id="base_footprint", key="robot/cmd_vel")
+    bridge = VehicleBridge(
+        "b", ns="t", driver=drv, rate_hz=RATE, max_accel=None, max_curvature_rate=None
+    )
+    bt, tt = MemoryTransport(net), MemoryTransport(net)
+    raw = tt.subscribe("robot/cmd_vel", capacity=1000)
+    pub = Bus(tt).publisher(T.cmd("drive"), DriveCommand)
+    task = asyncio.get_running_loop().create_task(serve(bridge, bt, clock=clock))
+    try:
+        await wait_all_idle()
+        pub.publish(DriveCommand(source="a", seq=1, stamp_ns=0, curvature=0.2, speed=1.0))
+        await wait_all_idle()
+        clock.advance(PERIOD)
+        await wait_all_idle()
+        sent = [(d, store.deserialize_cdr(d, TWIST_STAMPED)) for _, d in raw.inbox.drain()]
+        assert len(sent) >= 2
+        first, last = sent[0][1], sent[-1][1]
+        assert first.twist.linear.x == 0.0  # the idle bridge's stop, at start
+        assert (last.twist.linear.x, last.twist.angular.z) == (1.0, pytest.approx(0.2))
+        assert last.header.frame_id == "base_footprint"
+        stamp = last.header.stamp.sec * NS + last.header.stamp.nanosec
+        assert stamp == clock.now_ns()
+        if importlib.util.find_spec("geometry_msgs") is not None:
+            import warnings
+
+            from geometry_msgs.msg import TwistStamped  # ROS 2's own CDR, not rosbags'
+            from rclpy.serialization import deserialize_message
+
+            with warnings.catch_warnings():  # rosidl's parser imports lark, which warns
+                warnings.simplefilter("ignore", DeprecationWarning)
+                ros = deserialize_message(sent[-1][0], TwistStamped)
+            assert (ros.twist.linear.x, ros.header.frame_id) == (1.0, "base_footprint")
+            assert ros.header.stamp.sec * NS + ros.header.stamp.nanosec == stamp
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+        final = store.deserialize_cdr(raw.inbox.drain()[-1][1], TWIST_STAMPED)
+        assert final.twist.linear.x == 0.0  # the last stop on the way out
+        bt.close()
+        tt.close()

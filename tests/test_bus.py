@@ -20,7 +20,9 @@ async def test_a_sample_of_another_type_on_a_key_degrades_the_process() -> None:
     pub = MemoryTransport(net).publisher("damn/t/clock")
     pub.put(b"\xc1")  # not msgpack: refused, but not another message type
     await asyncio.sleep(0)
-    assert sub.drain() == [] and node.stats.wrong_type == 0 and node.health() == "ok"
+    assert sub.drain() == []
+    assert node.stats.wrong_type == 0
+    assert node.health() == "ok"
     state = VehicleState(stamp_ns=1, pose=Pose2D(x=0.0, y=0.0, theta=0.0), speed=0.0, curvature=0.0)
     pub.put(encode(state))
     pub.put(encode(ClockTick(stamp_ns=2)))

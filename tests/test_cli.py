@@ -6,6 +6,7 @@ import asyncio
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,8 @@ import pytest
 from .harness import open_cluster
 
 ROOT = Path(__file__).resolve().parent.parent
+
+pytestmark = pytest.mark.integration  # every test runs `damn` as a child process
 
 
 def damn(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
@@ -27,7 +30,8 @@ def damn(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
 
 def test_version_and_help() -> None:
     r = damn("version")
-    assert r.returncode == 0 and "damn 0.1.0 (wire schema v1)" in r.stdout
+    assert r.returncode == 0
+    assert "damn 0.1.0 (wire schema v1)" in r.stdout
     r = damn("--help")
     assert r.returncode == 0
     for cmd in ("demo", "figure3", "echo", "pub", "nodes", "up", "swap", "record"):
@@ -47,41 +51,40 @@ def test_figure3_json_and_png(tmp_path: Path) -> None:
     assert d["weighted_sum_peak"] == pytest.approx(0.0325, abs=1e-12)
     assert d["interpolated_peak"] == pytest.approx(0.0330, abs=5e-4)
     r = damn("figure3", "--bins", "1")
-    assert r.returncode == 2 and "error:" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2
+    assert "error:" in r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def test_bad_connection_options_are_refused() -> None:
     r = damn("--connect", "nonsense", "nodes")
-    assert r.returncode == 2 and "must look like tcp/127.0.0.1:7447" in r.stderr
+    assert r.returncode == 2
+    assert "must look like tcp/127.0.0.1:7447" in r.stderr
 
 
-@pytest.mark.integration
 async def test_pub_reaches_echo_and_nodes_lists_processes(port: int, tmp_path: Path) -> None:
     async with open_cluster(port, tmp_path, ns="cli") as c:
         conn = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast", "--ns", "cli"]
         echo = c.spawn("echo", ["-m", "damn", *conn, "echo", "damn/cli/cmd/**", "--count", "1"])
-        await asyncio.sleep(1.0)
         msg = {"type": "TurnCommand", "source": "me", "seq": 7, "stamp_ns": 1, "curvature": 0.25}
-        r = await asyncio.to_thread(
-            damn,
-            *conn,
-            "pub",
-            "damn/cli/cmd/turn",
-            json.dumps(msg),
-            "--repeat",
-            "20",
-            "--rate",
-            "20",
-        )
-        assert r.returncode == 0, r.stderr
-        assert await asyncio.to_thread(c.reap, echo, 30) == 0
+        pub = ["pub", "damn/cli/cmd/turn", json.dumps(msg), "--repeat", "20", "--rate", "20"]
+        # Publish until echo has one and exits: its subscription may come up after a `pub`.
+        deadline = time.monotonic() + 60
+        while echo.proc.poll() is None:
+            assert time.monotonic() < deadline, "echo never received a message"
+            r = await asyncio.to_thread(damn, *conn, *pub)
+            assert r.returncode == 0, r.stderr
+        assert echo.proc.returncode == 0, echo.output()
         line = json.loads(echo.output().strip().splitlines()[-1])
-        assert line["key"] == "damn/cli/cmd/turn" and line["curvature"] == 0.25 and line["seq"] == 7
+        assert line["key"] == "damn/cli/cmd/turn"
+        assert line["curvature"] == 0.25
+        assert line["seq"] == 7
         # A bad message is refused before anything is sent.
         r = await asyncio.to_thread(
             damn, *conn, "pub", "damn/cli/cmd/turn", '{"type": "TurnCommand"}'
         )
-        assert r.returncode == 2 and "refused" in r.stderr
+        assert r.returncode == 2
+        assert "refused" in r.stderr
         # `damn nodes` lists live processes with their pid.
         b = c.node("behaviors.scripted:Bump", "listed")
         for _ in range(20):
@@ -97,7 +100,8 @@ def one_line_error(r: subprocess.CompletedProcess[str], *needles: str, code: int
     """Exit ``code`` with one line on stderr that names what was wrong, and no traceback."""
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert r.returncode == code, (r.returncode, r.stderr)
-    assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+    assert len(lines) == 1, r.stderr
     for needle in needles:
         assert needle in lines[0], lines[0]
 
@@ -136,15 +140,16 @@ def test_check_refuses_a_lax_bool_and_a_weight_for_no_process(tmp_path: Path) ->
     )
     path.write_text(base.format(extra='sim_time = "yes"\n', weight="b1x"))
     r = damn("check", str(path))
-    assert r.returncode == 2 and "sim_time" in r.stderr, r.stderr
+    assert r.returncode == 2, r.stderr
+    assert "sim_time" in r.stderr, r.stderr
     path.write_text(base.format(extra="", weight="b1x"))
     r = damn("check", str(path))
-    assert r.returncode == 2 and "weights name ['b1x']" in r.stderr, r.stderr
+    assert r.returncode == 2, r.stderr
+    assert "weights name ['b1x']" in r.stderr, r.stderr
     path.write_text(base.format(extra="", weight="turn"))  # named, if not voting: allowed
     assert damn("check", str(path)).returncode == 0
 
 
-@pytest.mark.integration
 async def test_pub_without_the_prefix_is_in_the_namespace(port: int, tmp_path: Path) -> None:
     async with open_cluster(port, tmp_path, ns="rover1") as c:
         assert c.bus is not None
@@ -156,6 +161,7 @@ async def test_pub_without_the_prefix_is_in_the_namespace(port: int, tmp_path: P
         conn = ["--connect", f"tcp/127.0.0.1:{port}", "--no-multicast", "--ns", "rover1"]
         msg = '{"type": "EStop", "engaged": true, "source": "op", "stamp_ns": 1}'
         r = await asyncio.to_thread(damn, *conn, "pub", "estop", msg, "--repeat", "5")
-        assert r.returncode == 0 and "on damn/rover1/estop" in r.stderr, r.stderr
+        assert r.returncode == 0, r.stderr
+        assert "on damn/rover1/estop" in r.stderr, r.stderr
         await got.wait(lambda m: m.engaged, what="the e-stop in namespace rover1")
         got.close()

@@ -35,7 +35,8 @@ def write(tmp_path: Path, text: str) -> Path:
 def test_good_file_validates(tmp_path: Path) -> None:
     dep = validate(write(tmp_path, BASE.replace('name = "arb"', 'name = "turn"')))
     assert [p.name for p in dep.process] == ["turn", "b1"]
-    assert dep.hub is not None and dep.hub.host == "localhost"
+    assert dep.hub is not None
+    assert dep.hub.host == "localhost"
 
 
 @pytest.mark.parametrize(
@@ -57,6 +58,14 @@ def test_good_file_validates(tmp_path: Path) -> None:
             ("params = { desired = 0.04 }", 'host = "rover"'),
             "process[1].host: unknown host 'rover'",
         ),
+        (
+            ('name = "b1"', 'name = "router"'),
+            "process[1].name: 'router' is reserved for the host's Zenoh router",
+        ),
+        (
+            ('namespace = "t"', 'namespace = "t"\n[hosts.localhost]\nrouter_port = 70000'),
+            "hosts.localhost.router_port",
+        ),
     ],
 )
 def test_schema_errors_name_the_field(tmp_path: Path, change: tuple[str, str], needle: str) -> None:
@@ -71,7 +80,8 @@ def test_wrong_type_names_field_and_value(tmp_path: Path) -> None:
     text = BASE + '[zenoh]\nlease_s = "long"\n'
     with pytest.raises(DeploymentError) as e:
         load_deployment(write(tmp_path, text))
-    assert "zenoh.lease_s" in str(e.value) and "'long'" in str(e.value)
+    assert "zenoh.lease_s" in str(e.value)
+    assert "'long'" in str(e.value)
 
 
 def test_not_toml_and_missing_file(tmp_path: Path) -> None:
@@ -132,13 +142,15 @@ def test_bundled_deployments_check() -> None:
         validate(path)
 
 
+@pytest.mark.integration  # runs `damn` as a child process
 def test_damn_check_cli_refuses_with_field(tmp_path: Path) -> None:
     bad = write(tmp_path, BASE.replace("params = { desired = 0.04 }", "restart = 7"))
     r = subprocess.run(
         [sys.executable, "-m", "damn", "check", str(bad)], capture_output=True, text=True, cwd=ROOT
     )
     assert r.returncode == 2
-    assert "process[1] ('b1').restart" in r.stderr and "Traceback" not in r.stderr
+    assert "process[1] ('b1').restart" in r.stderr
+    assert "Traceback" not in r.stderr
     good = ROOT / "deployments" / "demo.toml"
     r = subprocess.run(
         [sys.executable, "-m", "damn", "check", str(good)], capture_output=True, text=True, cwd=ROOT
@@ -153,7 +165,8 @@ def test_weights_must_be_finite_and_nonnegative(tmp_path: Path, value: str) -> N
     text = BASE.replace('name = "arb"', 'name = "turn"').replace('params = { kind = "turn" }', arb)
     with pytest.raises(DeploymentError) as e:
         validate(write(tmp_path, text))
-    assert "weights.b1" in str(e.value) and "process[0] ('turn')" in str(e.value), str(e.value)
+    assert "weights.b1" in str(e.value), str(e.value)
+    assert "process[0] ('turn')" in str(e.value), str(e.value)
     modes = (
         BASE.replace('name = "arb"', 'name = "turn"')
         + f'[modes]\ninitial = "m"\n[modes.table.m.turn]\nb1 = {value}\n'
@@ -191,6 +204,7 @@ class Steer(TurnBehavior):
 """
 
 
+@pytest.mark.integration  # runs `damn` as a child process
 @pytest.mark.parametrize("inside", [True, False])
 def test_relative_file_entries_resolve_against_the_project_not_the_cwd(
     tmp_path: Path, inside: bool
@@ -215,6 +229,7 @@ def test_relative_file_entries_resolve_against_the_project_not_the_cwd(
     assert project_root(path) == project.resolve()
 
 
+@pytest.mark.integration  # runs `damn` as a child process
 def test_doctor_finds_settings_that_contradict_each_other(tmp_path: Path) -> None:
     text = """
 name = "doc"
@@ -261,4 +276,5 @@ params = { rate_hz = 10, ttl_s = 0.05 }
         text=True,
         cwd=ROOT,
     )
-    assert r.returncode == 0 and "no contradicting settings" in r.stdout, r.stdout
+    assert r.returncode == 0, r.stdout
+    assert "no contradicting settings" in r.stdout, r.stdout

@@ -43,7 +43,8 @@ def test_figure3_interpolation_removes_grid_bias() -> None:
     target = _continuous_weighted_max()
     assert target == pytest.approx(0.03305, abs=1e-4)
     # max curvature stays 0.125 whatever the bin count
-    assert fine.space.hi == 0.125 and fine.space.step == pytest.approx(0.0025)
+    assert fine.space.hi == 0.125
+    assert fine.space.step == pytest.approx(0.0025)
     # the raw weighted-sum maximum is the grid bin nearest the continuous maximum ...
     assert fine.weighted_sum_peak == pytest.approx(
         float(fine.space.values[fine.space.nearest_index(target)]), abs=1e-12

@@ -12,6 +12,7 @@ from hypothesis.extra.numpy import arrays
 from numpy.typing import NDArray
 
 from damn.fusion import (
+    Fuser,
     FusionResult,
     NoValidVotes,
     Peak,
@@ -155,7 +156,8 @@ def test_weighted_sum_stays_in_vote_range(
 ) -> None:
     out = weighted_sum(*vw)
     assert out.shape == (K,)
-    assert np.all(out >= -1.0 - 1e-12) and np.all(out <= 1.0 + 1e-12)
+    assert np.all(out >= -1.0 - 1e-12)
+    assert np.all(out <= 1.0 + 1e-12)
 
 
 # --- smooth ---------------------------------------------------------------------------------
@@ -178,7 +180,8 @@ def test_smooth_impulse_gives_normalized_truncated_gaussian() -> None:
     kernel /= kernel.sum()
     np.testing.assert_allclose(out[6:15], kernel, atol=1e-15)
     # truncated at 4 sigma: nothing beyond 4 bins from the impulse
-    assert np.all(out[:6] == 0.0) and np.all(out[15:] == 0.0)
+    assert np.all(out[:6] == 0.0)
+    assert np.all(out[15:] == 0.0)
     assert out.sum() == pytest.approx(1.0)
 
 
@@ -200,13 +203,15 @@ def test_smooth_edges_replicate_nearest_value() -> None:
 
 
 def test_smooth_errors() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"sigma_bins must be finite and >= 0, got -1\.0"):
         smooth(np.zeros(5), -1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="sigma_bins must be finite and >= 0, got nan"):
         smooth(np.zeros(5), math.nan)
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError, match=r"curve must be a non-empty 1-D array, got shape \(2, 2\)"
+    ):
         smooth(np.zeros((2, 2)), 1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"curve must be a non-empty 1-D array, got shape \(0,\)"):
         smooth(np.zeros(0), 1.0)
 
 
@@ -218,7 +223,8 @@ def test_smooth_errors() -> None:
 def test_smooth_is_bounded_and_mirror_symmetric(curve: NDArray[np.float64], sigma: float) -> None:
     out = smooth(curve, sigma)
     assert out.shape == curve.shape
-    assert np.all(out >= curve.min() - 1e-12) and np.all(out <= curve.max() + 1e-12)
+    assert np.all(out >= curve.min() - 1e-12)
+    assert np.all(out <= curve.max() + 1e-12)
     np.testing.assert_allclose(smooth(curve[::-1], sigma)[::-1], out, atol=1e-12)
 
 
@@ -237,9 +243,9 @@ def test_interpolate_peak_simple_cases() -> None:
     assert interpolate_peak([5.0]) == Peak(0, 0.0, 5.0)
     # a tie between two neighbors puts the peak halfway
     assert interpolate_peak([0.0, 1.0, 1.0, 0.0]).position == pytest.approx(1.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"curve must be a non-empty 1-D array, got shape \(0,\)"):
         interpolate_peak([])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="curve must be finite"):
         interpolate_peak([0.0, math.nan, 1.0])
 
 
@@ -282,7 +288,8 @@ def test_fuse_example_and_interpolate_flag() -> None:
     votes = np.stack((bump(space, 0.04, 0.055), bump(space, 0.0, 0.055)))
     result = fuse(space, votes, [0.8, 0.2])
     assert isinstance(result, FusionResult)
-    assert result.weighted.shape == (51,) and result.smoothed.shape == (51,)
+    assert result.weighted.shape == (51,)
+    assert result.smoothed.shape == (51,)
     assert result.peak_index == 32
     assert result.command == pytest.approx(0.0330, abs=5e-5)
     assert result.score == pytest.approx(float(result.smoothed[32]))
@@ -343,7 +350,7 @@ def test_min_of_max() -> None:
     assert min_of_max([]) is None
     assert min_of_max([2.0, 0.7, 1.5]) == 0.7
     assert min_of_max([math.inf, 1.2]) == 1.2
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="maximum speeds must not be NaN"):
         min_of_max([1.0, math.nan])
 
 
@@ -355,7 +362,7 @@ def test_preferred_commands() -> None:
     flat = [[1.0, 1.0, 1.0, 1.0, 1.0], [1.0, 1.0, 0.0, 1.0, 1.0]]
     np.testing.assert_allclose(preferred_commands(space, flat), [0.0, -0.05])
     assert preferred_commands(space, np.zeros((0, 5))).shape == (0,)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"votes shape \(2, 4\) does not match the command space"):
         preferred_commands(space, np.zeros((2, 4)))
 
 
@@ -381,9 +388,11 @@ def test_weighted_average_command_errors() -> None:
         weighted_average_command([1.0, 3.0], [0.0, 0.0])
     with pytest.raises(NoValidVotes):
         weighted_average_command([], [])
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError, match=r"weights must have shape \(2,\) to match the votes, got \(1,\)"
+    ):
         weighted_average_command([1.0, 3.0], [1.0])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="weights must be >= 0"):
         weighted_average_command([1.0, 3.0], [1.0, -1.0])
 
 
@@ -393,5 +402,208 @@ def test_priority_select() -> None:
     assert priority_select([-math.inf]) == 0
     with pytest.raises(NoValidVotes):
         priority_select([])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="priorities must not be NaN"):
         priority_select([1.0, math.nan])
+
+
+# --- Fuser: the arbiter's per-cycle fusion, against the reference pipeline -----------------
+
+
+def _reference_fuse(
+    space: CommandSpace,
+    votes: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    sigma: float = 1.0,
+    interpolate: bool = True,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float]:
+    """The fusion as first written (row-by-row sum, np.pad-style edges, np.convolve, the
+    tie-break by search): (weighted, smoothed, peak index, command)."""
+    w = np.asarray(weights, dtype=np.float64)
+    rows = np.flatnonzero(w > 0)
+    if rows.size == 0:
+        raise NoValidVotes("none")
+    wp = w[rows] / w[rows].max()
+    wp = wp / wp.sum()
+    weighted = (wp[:, None] * np.asarray(votes, dtype=np.float64)[rows]).sum(axis=0)
+    if sigma == 0.0:
+        smoothed = weighted.copy()
+    else:
+        r = math.floor(4.0 * sigma)
+        x = np.arange(-r, r + 1, dtype=np.float64)
+        k = np.exp(-0.5 * (x / sigma) ** 2)
+        k /= k.sum()
+        padded = np.concatenate((np.full(r, weighted[0]), weighted, np.full(r, weighted[-1])))
+        smoothed = np.convolve(padded, k, mode="valid")
+    top = np.flatnonzero(smoothed == smoothed.max())
+    i = int(top[np.argmin(np.abs(top - (smoothed.size - 1) / 2))])
+    pos = float(i)
+    if interpolate and 0 < i < smoothed.size - 1:
+        a, b, c = smoothed[i - 1], smoothed[i], smoothed[i + 1]
+        d = a - 2.0 * b + c
+        if d != 0.0:
+            pos = i + min(max(0.5 * (a - c) / d, -0.5), 0.5)
+    return weighted, smoothed, i, space.value_at(pos)
+
+
+@FAST
+@given(
+    n=st.integers(1, 40),
+    k=st.sampled_from([3, 5, 15, 51, 201]),
+    sigma=st.sampled_from([0.0, 0.2, 0.7, 1.0, 2.5]),
+    interp=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+    zeros=st.integers(0, 3),
+)
+def test_fuser_matches_the_reference_pipeline(
+    n: int, k: int, sigma: float, interp: bool, seed: int, zeros: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    space = curvature_space(n=k, max_curvature=0.2)
+    votes = rng.uniform(-1.0, 1.0, (n, k))
+    weights = rng.uniform(0.01, 5.0, n)
+    weights[rng.integers(0, n, size=min(zeros, n - 1))] = 0.0  # some behaviors have no say
+    ref_w, ref_s, ref_i, ref_cmd = _reference_fuse(space, votes, weights, sigma, interp)
+    fuser = Fuser(space, sigma_bins=sigma, interpolate=interp)
+    for got in (
+        fuser(votes, weights),
+        fuse(space, votes, weights, sigma_bins=sigma, interpolate=interp),
+    ):
+        np.testing.assert_allclose(got.weighted, ref_w, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got.smoothed, ref_s, rtol=0, atol=1e-12)
+        ordered = np.sort(ref_s)
+        if ordered[-1] - ordered[-2] > 1e-9:  # a clear winner: the same bin
+            assert got.peak_index == ref_i
+            assert got.command == pytest.approx(ref_cmd, abs=1e-9)
+        assert got.score == float(got.smoothed[got.peak_index])
+        assert not got.weighted.flags.writeable
+        assert not got.smoothed.flags.writeable
+
+
+@FAST
+@given(vw=votes_and_weights(), sigma=st.sampled_from([0.0, 0.5, 1.0, 3.0]), interp=st.booleans())
+def test_fuse_is_the_step_by_step_pipeline_bit_for_bit(
+    vw: tuple[NDArray[np.float64], NDArray[np.float64]], sigma: float, interp: bool
+) -> None:
+    votes, weights = vw
+    result = fuse(SPACE, votes, weights, sigma_bins=sigma, interpolate=interp)
+    weighted = weighted_sum(votes, weights)
+    np.testing.assert_array_equal(result.weighted, weighted)
+    np.testing.assert_array_equal(result.smoothed, smooth(weighted, sigma))
+    peak = interpolate_peak(result.smoothed)
+    assert result.peak_index == peak.index
+    assert result.score == peak.value
+    if interp:
+        assert result.peak_position == peak.position
+        assert result.command == SPACE.value_at(peak.position)
+    else:
+        assert result.command == float(SPACE.values[peak.index])
+
+
+@FAST
+@given(vw=votes_and_weights(max_rows=8), sigma=st.sampled_from([0.0, 1.0, 2.0]))
+def test_fuse_valid_gives_the_same_bits_as_the_checked_call(
+    vw: tuple[NDArray[np.float64], NDArray[np.float64]], sigma: float
+) -> None:
+    votes, weights = vw
+    fuser = Fuser(SPACE, sigma_bins=sigma)
+    rows = weights > 0
+    checked = fuser(votes, weights)
+    unchecked = fuser.fuse_valid(np.ascontiguousarray(votes[rows]), weights[rows].tolist())
+    np.testing.assert_array_equal(unchecked.weighted, checked.weighted)
+    np.testing.assert_array_equal(unchecked.smoothed, checked.smoothed)
+    assert (unchecked.peak_index, unchecked.peak_position, unchecked.command) == (
+        checked.peak_index,
+        checked.peak_position,
+        checked.command,
+    )
+
+
+def test_fuser_edge_cases() -> None:
+    fuser = Fuser(SPACE)
+    votes = np.random.default_rng(3).uniform(-1, 1, (3, K))
+    with pytest.raises(NoValidVotes):  # zero weights only
+        fuser(votes, [0.0, 0.0, 0.0])
+    with pytest.raises(NoValidVotes):  # no behavior at all
+        fuser(np.zeros((0, K)), np.zeros(0))
+    bad = votes.copy()
+    bad[1, 4] = math.nan
+    with pytest.raises(ValueError, match="finite"):  # a NaN vote of a counted behavior
+        fuser(bad, [1.0, 1.0, 1.0])
+    for value in (math.inf, -math.inf):  # an infinite vote, of either sign
+        bad = votes.copy()
+        bad[0, 0] = value
+        with pytest.raises(ValueError, match="finite"):
+            fuser(bad, [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="finite"):  # a NaN weight
+        fuser(votes, [1.0, math.nan, 1.0])
+    with pytest.raises(ValueError, match=">= 0"):
+        fuser(votes, [1.0, -1.0, 1.0])
+    with pytest.raises(ValueError, match=r"\(2,\)"):
+        fuser(votes, [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"expected \(N, 15\)"):
+        fuser(votes[:, :-1], [1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="sigma_bins"):
+        Fuser(SPACE, sigma_bins=-1.0)
+    with pytest.raises(ValueError, match="sigma_bins"):
+        fuse(SPACE, votes, [1.0, 1.0, 1.0], sigma_bins=math.nan)
+    # a NaN vote of a behavior without a say is ignored, as weighted_sum does
+    ignored = votes.copy()
+    ignored[2] = math.nan
+    np.testing.assert_array_equal(
+        fuser(ignored, [1.0, 2.0, 0.0]).weighted, fuser(votes[:2], [1.0, 2.0]).weighted
+    )
+    # huge weights: normalized without overflow
+    assert np.isfinite(fuser(votes, [1e308, 1e308, 1e308]).weighted).all()
+    # a flat curve: straight ahead (the middle), with no sub-bin offset
+    flat = fuser(np.full((2, K), 0.3), [1.0, 1.0])
+    assert (flat.peak_index, flat.peak_position, flat.command) == (K // 2, K // 2, 0.0)
+    # mirrored twin peaks tie: the one nearest the middle, the lower on a tie in distance
+    twin = np.zeros((1, K))
+    twin[0, [3, K - 4]] = 1.0
+    assert Fuser(SPACE, sigma_bins=0.0)(twin, [1.0]).peak_index == 3
+    # a maximum at an edge: no parabola fit, the space's bound exactly
+    edge = Fuser(SPACE)(np.linspace(-1, 1, K)[None, :], [1.0])
+    assert (edge.peak_index, edge.command) == (K - 1, SPACE.hi)
+
+
+def test_fuse_keeps_one_fuser_per_space_and_setting() -> None:
+    from damn.fusion import _fuser
+
+    space = curvature_space(n=K, max_curvature=0.1)
+    assert _fuser(space, 1.0, True) is _fuser(space, 1.0, True)
+    assert _fuser(space, 1.0, True) is not _fuser(space, 2.0, True)
+    assert _fuser(space, 1.0, True) is not _fuser(space, 1.0, False)
+    twin = curvature_space(n=K, max_curvature=0.1)  # equal, another object: its own
+    assert _fuser(twin, 1.0, True).space is twin
+    other = curvature_space(n=K, max_curvature=0.3)
+    votes = np.random.default_rng(4).uniform(-1, 1, (2, K))
+    assert fuse(other, votes, [1.0, 1.0]).command == Fuser(other)(votes, [1.0, 1.0]).command
+
+
+def test_the_2d_weighted_sum_treats_every_option_alike() -> None:
+    # Every column equal: every output equal, bit for bit (a BLAS product rounds its SIMD
+    # blocks and tail columns differently, which would break fuse2d's exact mirror).
+    from damn.fusion import _weighted_sum
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 5, 8, 13, 32, 100):
+        for k in (7, 35, 201):
+            column = rng.uniform(-1, 1, (n, 1))
+            out = _weighted_sum(np.repeat(column, k, axis=1), rng.uniform(0.1, 2, n), uniform=True)
+            assert np.all(out == out[0]), (n, k)
+
+
+def test_fuse_valid_still_refuses_invalid_weights() -> None:
+    fuser = Fuser(SPACE)
+    votes = np.random.default_rng(6).uniform(-1, 1, (2, K))
+    for bad in ([1.0, math.nan], [1.0, math.inf], [1.0, -1.0]):
+        with pytest.raises(ValueError, match="weights must"):
+            fuser.fuse_valid(votes, bad)
+    with pytest.raises(NoValidVotes):
+        fuser.fuse_valid(votes, [0.0, 0.0])
+    # a zero weight or huge weights: the checked path, the same result as the call
+    for w in ([0.0, 1.0], [1e308, 1e308]):
+        np.testing.assert_array_equal(fuser.fuse_valid(votes, w).weighted, fuser(votes, w).weighted)
+    many = np.random.default_rng(7).uniform(-1, 1, (300, K))  # past the list fast path
+    ones = np.ones(300)
+    np.testing.assert_array_equal(fuser.fuse_valid(many, ones).smoothed, fuser(many, ones).smoothed)

@@ -124,7 +124,9 @@ def test_watchdog_holds_after_the_deadline_and_keeps_sending_every_cycle() -> No
     g = Toy(AimPolicy(slew=0.5), deadline_s=0.5)
     assert g.aim(1.0)
     g.tick()
-    assert g.mode == "driving" and g.last[0] == pytest.approx(0.5 * PERIOD) and g.last[1] == 0
+    assert g.mode == "driving"
+    assert g.last[0] == pytest.approx(0.5 * PERIOD)
+    assert g.last[1] == 0
     # 0.5 s = 10 periods after arrival the command is still fresh: still slewing ...
     g.tick(9)
     assert g.last[0] == pytest.approx(10 * 0.5 * PERIOD)
@@ -132,7 +134,8 @@ def test_watchdog_holds_after_the_deadline_and_keeps_sending_every_cycle() -> No
     n = len(g.sends)
     # ... one period later it is stale: the head holds where it is
     g.tick()
-    assert g.mode == "watchdog_stop" and g.gate.state.reason.startswith("no command for")
+    assert g.mode == "watchdog_stop"
+    assert g.gate.state.reason.startswith("no command for")
     assert g.last == held
     # and the hold is sent on every cycle from then on, without creeping on
     g.tick(30)
@@ -142,9 +145,11 @@ def test_watchdog_holds_after_the_deadline_and_keeps_sending_every_cycle() -> No
     # a fresh command resumes
     assert g.aim(-1.0)
     g.tick()
-    assert g.mode == "driving" and g.last[0] == pytest.approx(held[0] - 0.5 * PERIOD)
+    assert g.mode == "driving"
+    assert g.last[0] == pytest.approx(held[0] - 0.5 * PERIOD)
     g.tick(20)
-    assert g.mode == "watchdog_stop" and g.gate.counters.stops_by_watchdog == 2
+    assert g.mode == "watchdog_stop"
+    assert g.gate.counters.stops_by_watchdog == 2
 
 
 def test_fixed_cycle_sends_exactly_one_command_per_cycle() -> None:
@@ -153,10 +158,12 @@ def test_fixed_cycle_sends_exactly_one_command_per_cycle() -> None:
         g.aim(0.3)
         g.aim(0.2)  # only the newest counts
         g.tick()
-    assert len(g.sends) == 25 and g.gate.counters.sends == 25
+    assert len(g.sends) == 25
+    assert g.gate.counters.sends == 25
     assert all(c.pan == 0.2 for _, c in g.sends)
     assert [t for t, _ in g.sends] == [START + (i + 1) * PERIOD_NS for i in range(25)]
-    assert g.gate.counters.forwards == 0 and g.gate.counters.commands == 50
+    assert g.gate.counters.forwards == 0
+    assert g.gate.counters.commands == 50
 
 
 def test_estop_latch_holds_through_fresh_commands_until_release() -> None:
@@ -167,22 +174,29 @@ def test_estop_latch_holds_through_fresh_commands_until_release() -> None:
     n = len(g.sends)
     g.estop(True)
     # the hold goes out at once, not at the next cycle
-    assert len(g.sends) == n + 1 and g.last == (0.4, 0.1)
-    assert g.mode == "estop" and g.gate.latched and g.gate.state.estop_source == "op"
+    assert len(g.sends) == n + 1
+    assert g.last == (0.4, 0.1)
+    assert g.mode == "estop"
+    assert g.gate.latched
+    assert g.gate.state.estop_source == "op"
     assert g.gate.state.reason == "e-stop by op: t"
     for _ in range(20):  # fresh commands do not release it, nor move the head
         assert not g.aim(-0.8, -0.3)
         g.tick()
-        assert g.last == (0.4, 0.1) and g.mode == "estop"
+        assert g.last == (0.4, 0.1)
+        assert g.mode == "estop"
     g.estop(True)  # a second engage is no new latch, and sends nothing extra
-    assert g.gate.counters.estop_latched == 1 and len(g.sends) == n + 21
+    assert g.gate.counters.estop_latched == 1
+    assert len(g.sends) == n + 21
     assert g.gate.counters.discarded_while_estop == 20
     g.estop(False)
-    assert g.mode == "idle" and not g.gate.latched
+    assert g.mode == "idle"
+    assert not g.gate.latched
     assert g.gate.state.reason == "e-stop released by op"
     g.aim(-0.8, -0.3)
     g.tick()
-    assert g.mode == "driving" and g.last == (-0.8, -0.3)
+    assert g.mode == "driving"
+    assert g.last == (-0.8, -0.3)
     assert g.gate.counters.estop_released == 1
 
 
@@ -194,7 +208,8 @@ def test_release_does_not_resume_with_a_stale_command() -> None:
     g.advance(0.1)
     g.estop(False)  # well within the deadline of that command
     g.tick(5)
-    assert g.mode == "idle" and all(c.pan == 0.0 for _, c in g.sends)
+    assert g.mode == "idle"
+    assert all(c.pan == 0.0 for _, c in g.sends)
     assert g.gate.forward(g.now) is False  # nothing to follow either
     assert g.aim(0.9)  # only a command that arrives after the release moves it
     g.tick()
@@ -211,7 +226,8 @@ def test_start_estopped_needs_a_release_and_sends_only_once_open() -> None:
         start_estopped=True,
         name="toy",
     )
-    assert gate.latched and gate.state.mode == "estop"
+    assert gate.latched
+    assert gate.state.mode == "estop"
     assert (gate.state.reason, gate.state.estop_source) == ("started e-stopped", "toy")
     gate.on_estop(EStop(engaged=False, source="op", stamp_ns=0), START)
     gate.on_estop(EStop(engaged=True, source="op", stamp_ns=0), START)
@@ -226,7 +242,8 @@ def test_start_estopped_needs_a_release_and_sends_only_once_open() -> None:
     gate.cycle(START + 2 * PERIOD_NS)
     assert sends[-1].pan == 0.5
     gate.close(START + 3 * PERIOD_NS)  # a last hold, then nothing more
-    assert sends[-1].pan == 0.5 and len(sends) == 3
+    assert sends[-1].pan == 0.5
+    assert len(sends) == 3
     assert (gate.state.mode, gate.state.reason, gate.live) == ("idle", "shutdown", False)
     gate.close(START + 4 * PERIOD_NS)
     assert len(sends) == 3
@@ -252,8 +269,10 @@ def test_rate_limits_step_one_period_per_cycle_in_fixed_rate_mode() -> None:
     pans = [c.pan for _, c in g.sends]
     tilts = [c.tilt for _, c in g.sends]
     assert all(b - a == pytest.approx(2.0 * PERIOD) for a, b in itertools.pairwise(pans[:9]))
-    assert pans[0] == pytest.approx(2.0 * PERIOD) and pans[-1] == pytest.approx(1.0)
-    assert tilts[4] == pytest.approx(-0.5) and tilts[3] == pytest.approx(-0.4)
+    assert pans[0] == pytest.approx(2.0 * PERIOD)
+    assert pans[-1] == pytest.approx(1.0)
+    assert tilts[4] == pytest.approx(-0.5)
+    assert tilts[3] == pytest.approx(-0.4)
     assert min(b - a for a, b in itertools.pairwise(pans)) >= 0
 
 
@@ -263,7 +282,8 @@ def test_on_arrival_rate_limits_follow_the_time_elapsed_since_the_previous_send(
     for _ in range(8):  # four commands per period, each forwarded
         for _ in range(4):
             g.advance(PERIOD / 4)
-            assert g.aim(1.0) and g.gate.forward(g.now)
+            assert g.aim(1.0)
+            assert g.gate.forward(g.now)
     pans = [c.pan for _, c in g.sends]
     steps = [b - a for a, b in itertools.pairwise(pans)]
     assert all(s == pytest.approx(2.0 * PERIOD / 4) for s in steps)
@@ -282,20 +302,30 @@ def test_on_arrival_rate_limits_follow_the_time_elapsed_since_the_previous_send(
 
 def test_on_arrival_sends_each_accepted_command_at_once_and_the_cycle_keeps_the_watchdog() -> None:
     g = Toy(deadline_s=0.5, on_arrival=True)
-    assert g.aim(0.3, 0.1) and g.gate.forward(g.now)  # no cycle: sent as it arrives
+    # no cycle: sent as it arrives
+    assert g.aim(0.3, 0.1)
+    assert g.gate.forward(g.now)
     assert g.sends == [(START, Aim(0.3, 0.1, source="arb"))]
-    assert g.mode == "driving" and g.gate.counters.forwards == 1
+    assert g.mode == "driving"
+    assert g.gate.counters.forwards == 1
     g.tick()  # the cycle still runs and repeats it
-    assert len(g.sends) == 2 and g.last == (0.3, 0.1)
+    assert len(g.sends) == 2
+    assert g.last == (0.3, 0.1)
     g.tick(10)  # the watchdog on the cycle
-    assert g.mode == "watchdog_stop" and g.gate.forward(g.now) is False
+    assert g.mode == "watchdog_stop"
+    assert g.gate.forward(g.now) is False
     g.estop(True)
     n = len(g.sends)
-    assert not g.aim(-0.3) and g.gate.forward(g.now) is False  # not while latched
-    assert len(g.sends) == n and g.gate.counters.forwards == 1
+    # not while latched
+    assert not g.aim(-0.3)
+    assert g.gate.forward(g.now) is False
+    assert len(g.sends) == n
+    assert g.gate.counters.forwards == 1
     g.estop(False)
-    assert g.aim(-0.3) and g.gate.forward(g.now)
-    assert g.last == (-0.3, 0.0) and g.gate.counters.forwards == 2
+    assert g.aim(-0.3)
+    assert g.gate.forward(g.now)
+    assert g.last == (-0.3, 0.0)
+    assert g.gate.counters.forwards == 2
     assert g.gate.counters.sends == len(g.sends)
 
 
@@ -303,17 +333,20 @@ def test_malformed_command_is_refused_counted_and_never_moves_nor_feeds_the_watc
     g = Toy(deadline_s=0.5)
     for bad in (Aim(math.nan, 0.0), Aim(0.0, math.inf), Aim(-math.inf, math.nan)):
         assert g.gate.submit(bad, g.now) is False
-    assert g.gate.counters.rejected == 3 and g.gate.counters.commands == 0
+    assert g.gate.counters.rejected == 3
+    assert g.gate.counters.commands == 0
     assert g.sends == []  # refusing sends nothing
     g.tick()
-    assert g.mode == "idle" and g.last == (0.0, 0.0)
+    assert g.mode == "idle"
+    assert g.last == (0.0, 0.0)
     assert g.aim(0.5)
     g.tick()
     assert g.last == (0.5, 0.0)
     for _ in range(12):  # a stream of garbage is no command: the watchdog trips
         assert g.gate.submit(Aim(math.nan, 0.2), g.now) is False
         g.tick()
-    assert g.mode == "watchdog_stop" and g.last == (0.5, 0.0)
+    assert g.mode == "watchdog_stop"
+    assert g.last == (0.5, 0.0)
     assert all(math.isfinite(c.pan) and math.isfinite(c.tilt) for _, c in g.sends)
     assert g.gate.counters.rejected == 15
 
@@ -337,7 +370,8 @@ def test_accept_command_can_refuse_more_than_non_finite_values() -> None:
     g = Toy(Fresh())
     assert g.gate.submit(Aim(0.5, 0.0, source="old"), g.now) is False
     g.tick()
-    assert g.last == (0.0, 0.0) and g.gate.counters.rejected == 1
+    assert g.last == (0.0, 0.0)
+    assert g.gate.counters.rejected == 1
 
 
 def test_modes_are_logged_and_reported(caplog: pytest.LogCaptureFixture) -> None:
@@ -363,13 +397,16 @@ def test_modes_are_logged_and_reported(caplog: pytest.LogCaptureFixture) -> None
         "tilt",
         "estop_source",
     ]
-    assert info["pan"] == "0.25" and info["tilt"] == "-0.125" and info["latched"] == "1"
+    assert info["pan"] == "0.25"
+    assert info["tilt"] == "-0.125"
+    assert info["latched"] == "1"
     assert info["mode_since_ns"] == str(g.now)
     assert set(info) - set(list(info)[:8]) == set(GateCounters().as_info()) | {
         "following_instance",
         "commands_from_retired",
     }
-    assert info["sends"] == "7" and info["stops_by_watchdog"] == "1"
+    assert info["sends"] == "7"
+    assert info["stops_by_watchdog"] == "1"
 
 
 def test_gate_refuses_bad_timing() -> None:
@@ -528,32 +565,39 @@ async def head_rig(estop_held: bool = False, **params: Any) -> AsyncIterator[Hea
 
 async def test_head_bridge_follows_forwards_on_arrival_and_republishes_state() -> None:
     async with head_rig(on_arrival=True, deadline_s=0.5) as r:
-        assert r.driver.opened and [s[1:] for s in r.driver.sends] == [(0.0, 0.0)]
+        assert r.driver.opened
+        assert [s[1:] for s in r.driver.sends] == [(0.0, 0.0)]
         await r.aim(2.0, 0.3)  # no tick: forwarded as it arrives, pan clipped
-        assert r.driver.sends[-1][1:] == (1.0, 0.3) and r.bridge.counters.forwards == 1
+        assert r.driver.sends[-1][1:] == (1.0, 0.3)
+        assert r.bridge.counters.forwards == 1
         st = HeadState(stamp_ns=5, pan=0.9, tilt=0.3)
         r.driver.states += [st, HeadState(stamp_ns=6, pan=math.nan, tilt=0.0)]
         await r.tick(2)
         _, got = await asyncio.wait_for(r.states.recv(), 1.0)
-        assert got == st and r.bridge.counters.states == 1 and r.bridge.counters.bad_states == 1
+        assert got == st
+        assert r.bridge.counters.states == 1
+        assert r.bridge.counters.bad_states == 1
         await r.tick(10)
         assert r.bridge.gate.state.mode == "watchdog_stop"
         assert r.driver.sends[-1][1:] == (1.0, 0.3)  # holds its position
         info = r.bridge.info()
-        assert info["driver"] == "HeadDriver" and info["on_arrival"] == "1"
+        assert info["driver"] == "HeadDriver"
+        assert info["on_arrival"] == "1"
         assert (info["pan"], info["tilt"], info["driver.sent"]) == (
             "1",
             "0.3",
             str(len(r.driver.sends)),
         )
         assert isinstance(r.bridge.counters, BridgeCounters)
-    assert r.driver.closed and r.driver.sends[-1][1:] == (1.0, 0.3)
+    assert r.driver.closed
+    assert r.driver.sends[-1][1:] == (1.0, 0.3)
     assert r.bridge.gate.state.reason == "shutdown"
 
 
 async def test_head_bridge_starts_latched_when_the_estop_is_held() -> None:
     async with head_rig(estop_held=True) as r:
-        assert r.bridge.latched and r.bridge.gate.state.reason == "e-stop by sup: r"
+        assert r.bridge.latched
+        assert r.bridge.gate.state.reason == "e-stop by sup: r"
         await r.aim(0.5, 0.1)
         await r.tick(3)
         assert all(s[1:] == (0.0, 0.0) for s in r.driver.sends)
@@ -561,7 +605,8 @@ async def test_head_bridge_starts_latched_when_the_estop_is_held() -> None:
         await r.estop(False)
         await r.aim(0.5, 0.1)
         await r.tick()
-        assert r.driver.sends[-1][1:] == (0.5, 0.1) and not r.bridge.latched
+        assert r.driver.sends[-1][1:] == (0.5, 0.1)
+        assert not r.bridge.latched
 
 
 async def test_head_bridge_counts_driver_errors_and_keeps_cycling() -> None:
@@ -569,7 +614,8 @@ async def test_head_bridge_counts_driver_errors_and_keeps_cycling() -> None:
         r.driver.fail = True
         await r.aim(0.5, 0.1)
         await r.tick(3)
-        assert r.bridge.counters.driver_errors == 3 and r.bridge.counters.sends == 4
+        assert r.bridge.counters.driver_errors == 3
+        assert r.bridge.counters.sends == 4
         r.driver.fail = False
         await r.tick()
         assert r.driver.sends[-1][1:] == (0.5, 0.1)
@@ -577,7 +623,8 @@ async def test_head_bridge_counts_driver_errors_and_keeps_cycling() -> None:
 
 def test_head_bridge_driver_selection() -> None:
     b = make_node("tests.test_gate:HeadBridge", "h", {"driver": "rec"})
-    assert isinstance(b, HeadBridge) and isinstance(b.driver, HeadDriver)
+    assert isinstance(b, HeadBridge)
+    assert isinstance(b.driver, HeadDriver)
     assert b.driver_name == "rec"
     with pytest.raises(ValueError, match="unknown driver"):
         HeadBridge("h", driver="nope")
@@ -595,9 +642,12 @@ def test_the_gate_follows_the_newest_sending_process() -> None:
     new = Aim(-0.1, 0.0, instance="host:2")
     assert g.gate.submit(old, g.now)
     g.advance(0.05)
-    assert g.gate.submit(new, g.now) and g.gate.instance == "host:2"
+    assert g.gate.submit(new, g.now)
+    assert g.gate.instance == "host:2"
     g.advance(0.05)
-    assert not g.gate.submit(old, g.now) and g.gate.from_retired == 1
+    assert not g.gate.submit(old, g.now)
+    assert g.gate.from_retired == 1
     assert g.gate.latest == new
     g.advance(1.0)  # the newer one went silent past the deadline: the older counts again
-    assert g.gate.submit(old, g.now) and g.gate.instance == "host:1"
+    assert g.gate.submit(old, g.now)
+    assert g.gate.instance == "host:1"

@@ -91,16 +91,19 @@ def test_grid_space_shape_values_and_mesh() -> None:
     assert mx.shape == my.shape == (5, 3)
     np.testing.assert_array_equal(mx[:, 1], xs)
     np.testing.assert_array_equal(my[2, :], ys)
-    assert mx[4, 0] == 0.1 and my[4, 0] == 0.0
+    assert mx[4, 0] == 0.1
+    assert my[4, 0] == 0.0
     # fresh arrays: editing them does not touch the grid
     xs[0] = 9.0
     mx[0, 0] = 9.0
-    assert grid.values[0][0] == -0.1 and grid.mesh[0][0, 0] == -0.1
+    assert grid.values[0][0] == -0.1
+    assert grid.mesh[0][0, 0] == -0.1
 
 
 def test_grid_space_defaults_to_curvature_by_speed() -> None:
     grid = grid_space()
-    assert grid.x == curvature_space() and grid.y == speed_space()
+    assert grid.x == curvature_space()
+    assert grid.y == speed_space()
     assert grid.shape == (51, 21)
     assert grid_space(y=speed_space(n=4)).shape == (51, 4)
 
@@ -146,7 +149,8 @@ def test_grid_space_validation_and_immutability() -> None:
     grid = grid_space()
     with pytest.raises(dataclasses.FrozenInstanceError):
         grid.x = speed_space()  # type: ignore[misc]
-    assert grid == grid_space() and hash(grid) == hash(grid_space())
+    assert grid == grid_space()
+    assert hash(grid) == hash(grid_space())
     assert grid != grid_space(y=speed_space(n=5))
 
 
@@ -164,8 +168,10 @@ def test_grid_index_of_inverts_value_at(fx: float, fy: float) -> None:
 def test_bump2d_shape_range_and_peak() -> None:
     grid = grid_space()
     votes = bump2d(grid, (0.04, 1.2), (0.055, 0.5))
-    assert votes.shape == grid.shape and votes.dtype == np.float64
-    assert np.all(votes >= -1.0) and np.all(votes <= 1.0)
+    assert votes.shape == grid.shape
+    assert votes.dtype == np.float64
+    assert np.all(votes >= -1.0)
+    assert np.all(votes <= 1.0)
     ix, iy = np.unravel_index(int(np.argmax(votes)), grid.shape)
     assert (int(ix), int(iy)) == grid.nearest_index(0.04, 1.2) == (33, 12)
     assert votes[ix, iy] == pytest.approx(1.0)
@@ -248,7 +254,8 @@ def test_smooth2d_edges_replicate_nearest_value() -> None:
     ramp = np.repeat(np.arange(20, dtype=np.float64)[:, None], 5, axis=1)
     out = smooth2d(ramp, 1.0)
     np.testing.assert_allclose(out[4:16], ramp[4:16], atol=1e-12)
-    assert np.all(out[0] > ramp[0]) and np.all(out[-1] < ramp[-1])
+    assert np.all(out[0] > ramp[0])
+    assert np.all(out[-1] < ramp[-1])
     np.testing.assert_array_equal(out, np.repeat(out[:, :1], 5, axis=1))
 
 
@@ -272,7 +279,8 @@ def test_smooth2d_is_bounded_and_exactly_mirror_symmetric(
 ) -> None:
     out = smooth2d(c, (sx, sy))
     assert out.shape == c.shape
-    assert np.all(out >= c.min() - 1e-12) and np.all(out <= c.max() + 1e-12)
+    assert np.all(out >= c.min() - 1e-12)
+    assert np.all(out <= c.max() + 1e-12)
     np.testing.assert_array_equal(smooth2d(c[::-1, :], (sx, sy))[::-1, :], out)
     np.testing.assert_array_equal(smooth2d(c[:, ::-1], (sx, sy))[:, ::-1], out)
 
@@ -294,7 +302,8 @@ def test_interpolate_peak2d_simple_cases() -> None:
     c = np.zeros((4, 5))
     c[0, 2], c[1, 2], c[0, 1] = 3.0, 2.0, 1.0
     peak = interpolate_peak2d(c)
-    assert peak.index == (0, 2) and peak.position[0] == 0.0
+    assert peak.index == (0, 2)
+    assert peak.position[0] == 0.0
     assert peak.position[1] == pytest.approx(2.0 + 0.5 * (1.0 - 0.0) / (1.0 - 6.0 + 0.0))
     c = np.zeros((3, 3))
     c[2, 2] = 1.0
@@ -308,7 +317,8 @@ def test_interpolate_peak2d_exact_ties_go_to_the_center() -> None:
     # even sizes: of the four central bins (all equally near), the first in row-major order,
     # matching the 1-D rule's lower of the two middle bins
     assert interpolate_peak2d(np.ones((4, 6))).index == (1, 2)
-    assert interpolate_peak(np.ones(4)).index == 1 and interpolate_peak(np.ones(6)).index == 2
+    assert interpolate_peak(np.ones(4)).index == 1
+    assert interpolate_peak(np.ones(6)).index == 2
     # Euclidean nearness: (1, 3) is nearer the center (2, 2) than (0, 2) is
     c = np.zeros((5, 5))
     c[0, 2] = c[1, 3] = c[4, 4] = 1.0
@@ -338,15 +348,18 @@ def test_interpolate_peak2d_of_one_row_is_interpolate_peak(curve: NDArray[np.flo
     one = interpolate_peak(curve)
     row = interpolate_peak2d(curve[None, :])
     col = interpolate_peak2d(curve[:, None])
-    assert row.index == (0, one.index) and col.index == (one.index, 0)
-    assert row.position[0] == 0.0 and col.position[1] == 0.0
+    assert row.index == (0, one.index)
+    assert col.index == (one.index, 0)
+    assert row.position[0] == 0.0
+    assert col.position[1] == 0.0
     assert row.position[1] == pytest.approx(one.position, abs=1e-12)
     assert col.position[0] == pytest.approx(one.position, abs=1e-12)
     assert row.value == col.value == one.value
     # varying along one axis only: the other axis goes to its middle
     tiled = np.repeat(curve[:, None], 5, axis=1)
     peak = interpolate_peak2d(tiled)
-    assert peak.index == (one.index, 2) and peak.position[1] == 2.0
+    assert peak.index == (one.index, 2)
+    assert peak.position[1] == 2.0
 
 
 @FAST
@@ -384,8 +397,10 @@ def test_interpolate_peak2d_tie_rule_and_half_bin_bound(curve: NDArray[np.float6
     d2 = (2 * ties[:, 0] - (NX - 1)) ** 2 + (2 * ties[:, 1] - (NY - 1)) ** 2
     nearest = ties[d2 == d2.min()]
     assert (ix, iy) == (int(nearest[0, 0]), int(nearest[0, 1]))  # nearest, then row-major
-    assert abs(peak.position[0] - ix) <= 0.5 and abs(peak.position[1] - iy) <= 0.5
-    assert 0.0 <= peak.position[0] <= NX - 1 and 0.0 <= peak.position[1] <= NY - 1
+    assert abs(peak.position[0] - ix) <= 0.5
+    assert abs(peak.position[1] - iy) <= 0.5
+    assert 0.0 <= peak.position[0] <= NX - 1
+    assert 0.0 <= peak.position[1] <= NY - 1
 
 
 # --- fuse2d ---------------------------------------------------------------------------------
@@ -403,9 +418,11 @@ def test_fuse2d_curvature_by_speed_example() -> None:
     assert result.score == float(result.smoothed[ix, iy]) == float(result.smoothed.max())
     assert grid.contains_value(*result.command)
     # pulled from behavior 1's (0.04 1/m, 1.5 m/s) toward behavior 2's (0.0, 0.5)
-    assert 0.025 < result.command[0] < 0.04 and 1.0 < result.command[1] < 1.5
+    assert 0.025 < result.command[0] < 0.04
+    assert 1.0 < result.command[1] < 1.5
     assert result.command == grid.value_at(*result.peak_position)
-    assert not result.weighted.flags.writeable and not result.smoothed.flags.writeable
+    assert not result.weighted.flags.writeable
+    assert not result.smoothed.flags.writeable
     # flattened row-major votes give the very same result
     flat = fuse2d(grid, votes.reshape(2, -1), [0.8, 0.2])
     np.testing.assert_array_equal(flat.smoothed, result.smoothed)
@@ -442,7 +459,9 @@ def test_fuse2d_couples_the_axes() -> None:
     result = fuse2d(grid, np.stack((goal, safety)), [0.5, 0.5], sigma_bins=0.0)
     vx, vy = result.command
     assert abs(vx) * vy <= 0.06
-    assert vx >= 0.06 and vy < 1.0  # still turning sharply, but well below the 2 m/s wanted
+    # still turning sharply, but well below the 2 m/s wanted
+    assert vx >= 0.06
+    assert vy < 1.0
 
 
 def test_fuse2d_errors() -> None:
@@ -475,7 +494,8 @@ def test_public_api_exports_the_2d_names() -> None:
         "smooth2d",
     ]:
         assert name in damn.__all__
-    assert damn.fuse2d is fuse2d and damn.GridSpace is GridSpace
+    assert damn.fuse2d is fuse2d
+    assert damn.GridSpace is GridSpace
 
 
 @FAST
@@ -486,8 +506,10 @@ def test_fuse2d_output_within_grid(
     result = fuse2d(SYM, *vw, sigma_bins=(sx, sy), interpolate=interp)
     assert SYM.contains_value(*result.command)
     ix, iy = result.peak_index
-    assert 0 <= ix < NX and 0 <= iy < NY
-    assert abs(result.peak_position[0] - ix) <= 0.5 and abs(result.peak_position[1] - iy) <= 0.5
+    assert 0 <= ix < NX
+    assert 0 <= iy < NY
+    assert abs(result.peak_position[0] - ix) <= 0.5
+    assert abs(result.peak_position[1] - iy) <= 0.5
     assert np.all(np.abs(result.weighted) <= 1.0 + 1e-12)
 
 
@@ -636,7 +658,9 @@ def test_votes_indifferent_to_y_fuse_like_1d(
     one = fuse(SYM.x, votes, weights, sigma_bins=sigma)
     result = fuse2d(SYM, np.repeat(votes[:, :, None], NY, axis=2), weights, sigma_bins=sigma)
     np.testing.assert_allclose(result.weighted, np.repeat(one.weighted[:, None], NY, axis=1))
-    assert result.peak_index[1] == (NY - 1) // 2 and result.command[1] == 0.0  # middle speed
+    # middle speed
+    assert result.peak_index[1] == (NY - 1) // 2
+    assert result.command[1] == 0.0
     smoothed = np.sort(one.smoothed)
     assume(smoothed[-1] - smoothed[-2] > 1e-9)
     assert result.peak_index[0] == one.peak_index

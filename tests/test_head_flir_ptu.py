@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import re
 import subprocess
 import sys
 from collections.abc import AsyncIterator, Iterator
@@ -114,7 +115,9 @@ def test_reply_number_terse_and_verbose() -> None:
     assert reply_number(Reply(True, "23.142857 seconds arc per position")) == 23.142857
     assert reply_number(Reply(True, "Minimum Pan position is -3090")) == -3090
     for bad in (Reply(True, ""), Reply(True, "1,2"), Reply(False, "3090"), Reply(True, "#%")):
-        with pytest.raises(ValueError):
+        with pytest.raises(
+            ValueError, match=re.escape(f"expected one number in reply {bad.text!r}")
+        ):
             reply_number(bad)
 
 
@@ -172,7 +175,7 @@ async def test_close_is_safe_without_open() -> None:
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("kind", ["pty", "tcp"])
+@pytest.mark.parametrize("kind", ["pty", pytest.param("tcp", marks=pytest.mark.integration)])
 async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) -> None:
     link = emu.pty_path if kind == "pty" else emu.tcp_link
     async with opened(link) as drv:
@@ -188,7 +191,9 @@ async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) ->
             ),
             "the state to report the target",
         )
-        assert states.last.pan > 0 and states.last.tilt > 0  # left positive, down positive
+        # left positive, down positive
+        assert states.last.pan > 0
+        assert states.last.tilt > 0
         assert states.last.fault == ""
         assert emu.commands == ["PP778", "TP-778"]
         # a target within the same counts is not written again
@@ -205,10 +210,10 @@ async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) ->
             lambda: states.any(lambda s: s.pan < 0 and s.tilt < 0 and s.pan_rate == 0.0),
             "the state to report right and up",
         )
-        assert near(states.last.pan, math.radians(-5.0)) and near(
-            states.last.tilt, math.radians(-3.0)
-        )
-        assert drv.info()["malformed"] == 0 and drv.info()["timeouts"] == 0
+        assert near(states.last.pan, math.radians(-5.0))
+        assert near(states.last.tilt, math.radians(-3.0))
+        assert drv.info()["malformed"] == 0
+        assert drv.info()["timeouts"] == 0
     assert emu.received[-1] == "H"  # close halts the head
     assert emu.received[:2] == ["ED", "FT"]
 
@@ -227,12 +232,13 @@ async def test_targets_are_clipped_to_the_device_limits(emu: FlirPtuEmulator) ->
 async def test_speeds_are_written_at_start_up(emu: FlirPtuEmulator) -> None:
     # 10 deg/s = 36000 arcsec/s / 92.5714 = 388.9 -> 389 counts/s
     async with opened(emu.pty_path, pan_speed=math.radians(10.0), tilt_speed=math.radians(5.0)):
-        assert "PS389" in emu.received and "TS389" in emu.received
+        assert "PS389" in emu.received
+        assert "TS389" in emu.received
         assert emu.pan_speed == 389.0
 
 
 @pytest.mark.timeout(30)
-@pytest.mark.parametrize("kind", ["pty", "tcp"])
+@pytest.mark.parametrize("kind", ["pty", pytest.param("tcp", marks=pytest.mark.integration)])
 async def test_unsolicited_start_up_text_is_skipped(kind: str) -> None:
     with FlirPtuEmulator(tcp_port=0, banner=BANNER) as emu:
         link = emu.pty_path if kind == "pty" else emu.tcp_link
@@ -271,6 +277,7 @@ async def test_mute_device_counts_timeouts_and_reports_a_fault(emu: FlirPtuEmula
         states = States(drv)
         drv.send(math.radians(-10.0), 0.0, 0)
         await until(lambda: emu.position[0] == -389, "the head to reach its target")
+        await until(lambda: states.any(lambda s: near(s.pan, math.radians(-10.0))), "a state")
         commands = emu.commands
         emu.mute = True
         await until(lambda: int(drv.info()["timeouts"]) >= 2, "timeouts to be counted")
@@ -293,6 +300,7 @@ async def test_open_fails_when_the_device_never_answers(emu: FlirPtuEmulator) ->
     assert emu.commands == []
 
 
+@pytest.mark.integration  # TCP on loopback: network
 @pytest.mark.timeout(30)
 async def test_open_fails_when_nothing_listens() -> None:
     drv = FlirPtuDriver(link=f"tcp:127.0.0.1:{free_port()}", timeout_s=0.2)
@@ -301,6 +309,7 @@ async def test_open_fails_when_nothing_listens() -> None:
     await drv.close()
 
 
+@pytest.mark.integration  # TCP on loopback: network
 @pytest.mark.timeout(30)
 async def test_error_replies_are_counted_and_reported(emu: FlirPtuEmulator) -> None:
     async with opened(emu.tcp_link) as drv:
@@ -324,10 +333,11 @@ async def test_error_replies_are_counted_and_reported(emu: FlirPtuEmulator) -> N
         await until(lambda: states.any(lambda s: s.fault == ""), "the fault to clear")
 
 
+@pytest.mark.integration  # runs the emulator as a child process
 @pytest.mark.timeout(30)
 async def test_standalone_emulator_prints_where_it_listens() -> None:
     port = free_port()
-    proc = subprocess.Popen(
+    proc = subprocess.Popen(  # noqa: ASYNC220  Popen returns once the child is started; the test drives its sync handle (poll, wait, kill)
         [sys.executable, "-m", "bridges.emulators.flir_ptu", "--tcp-port", str(port)],
         cwd=ROOT,
         stdout=subprocess.PIPE,

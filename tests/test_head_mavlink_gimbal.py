@@ -46,7 +46,8 @@ def test_quaternion_round_trip(pitch: float, yaw: float) -> None:
     q = pitch_yaw_to_quaternion(pitch, yaw)
     assert math.fsum(c * c for c in q) == pytest.approx(1.0)
     p, y = quaternion_to_pitch_yaw(q)
-    assert p == pytest.approx(pitch, abs=1e-9) and y == pytest.approx(yaw, abs=1e-9)
+    assert p == pytest.approx(pitch, abs=1e-9)
+    assert y == pytest.approx(yaw, abs=1e-9)
 
 
 def test_quaternion_axes_are_frd() -> None:
@@ -55,7 +56,9 @@ def test_quaternion_axes_are_frd() -> None:
     assert (w, x, y, z) == pytest.approx((math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)))
     # pitch up: rotation about +y (right) by a positive angle
     w, x, y, z = pitch_yaw_to_quaternion(0.5, 0.0)
-    assert y > 0 and x == 0 and z == 0
+    assert y > 0
+    assert x == 0
+    assert z == 0
 
 
 def test_attitude_status_maps_to_our_conventions() -> None:
@@ -63,18 +66,23 @@ def test_attitude_status_maps_to_our_conventions() -> None:
     pan, tilt, pan_rate, tilt_rate = attitude_to_head(
         q, FLAG_YAW_IN_VEHICLE_FRAME, math.nan, 0.1, -0.3
     ) or (0, 0, 0, 0)
-    assert pan == pytest.approx(-0.5) and tilt == pytest.approx(-0.2)
-    assert pan_rate == pytest.approx(0.3) and tilt_rate == pytest.approx(-0.1)
+    assert pan == pytest.approx(-0.5)
+    assert tilt == pytest.approx(-0.2)
+    assert pan_rate == pytest.approx(0.3)
+    assert tilt_rate == pytest.approx(-0.1)
     # earth frame: turned back by delta_yaw (q_earth = q_delta_yaw * q_vehicle)
     qe = pitch_yaw_to_quaternion(0.2, 0.5 + 1.0)
     head = attitude_to_head(qe, FLAG_YAW_IN_EARTH_FRAME, 1.0)
-    assert head is not None and head[0] == pytest.approx(-0.5) and head[1] == pytest.approx(-0.2)
+    assert head is not None
+    assert head[0] == pytest.approx(-0.5)
+    assert head[1] == pytest.approx(-0.2)
     # legacy flags: YAW_LOCK means earth frame, which needs delta_yaw
     assert attitude_to_head(qe, FLAG_YAW_LOCK) is None
     assert attitude_to_head(q, 0) is not None  # follow: vehicle frame
     # unknown rates are 0, not NaN
     head = attitude_to_head(q, FLAG_YAW_IN_VEHICLE_FRAME)
-    assert head is not None and head[2:] == (0.0, 0.0)
+    assert head is not None
+    assert head[2:] == (0.0, 0.0)
 
 
 @pytest.mark.parametrize(
@@ -104,8 +112,10 @@ def test_set_pitchyaw_frame_is_byte_exact() -> None:
     (m,) = rx.parse_buffer(data)
     assert m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW"
     assert (m.target_system, m.target_component, m.flags, m.gimbal_device_id) == (1, 1, 32, 154)
-    assert m.pitch == pytest.approx(-0.2) and m.yaw == pytest.approx(-0.3)
-    assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate)
+    assert m.pitch == pytest.approx(-0.2)
+    assert m.yaw == pytest.approx(-0.3)
+    assert math.isnan(m.pitch_rate)
+    assert math.isnan(m.yaw_rate)
     # MAVLink 2 drops trailing zero bytes: device id 0 makes the payload one byte shorter
     assert len(encode_pitchyaw(mav, (1, 1), 0.0, 0.0)) == len(data) - 1
 
@@ -165,12 +175,15 @@ async def rig(emulator: MavlinkGimbalEmulator) -> AsyncIterator[Rig]:
 # --------------------------------------------------------------------------- closed loop
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_gimbal_reaches_the_target_with_our_signs(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
     assert emu.primary == (255, 191)  # primary control taken at open, as ourselves
     info = d.info()
-    assert info["manager"] == "1/1" and info["in_control"] == 1  # the autopilot, not the device
+    # the autopilot, not the device
+    assert info["manager"] == "1/1"
+    assert info["in_control"] == 1
     assert info["pitch_min"] == "-1.5708"
     assert d.limits["yaw_max"] == pytest.approx(math.radians(160.0), abs=1e-6)
     await rig.state_where(lambda s: s.fault == "", "a first attitude")
@@ -186,12 +199,14 @@ async def test_gimbal_reaches_the_target_with_our_signs(rig: Rig) -> None:
     assert yaw == pytest.approx(-0.4, abs=1e-3)  # left is negative MAVLink yaw
     assert pitch == pytest.approx(-0.25, abs=1e-3)  # down is negative MAVLink pitch
     sp = emu.setpoints
-    assert sp and all(x.accepted and x.flags == FLAG_YAW_IN_VEHICLE_FRAME for x in sp)
+    assert sp
+    assert all(x.accepted and x.flags == FLAG_YAW_IN_VEHICLE_FRAME for x in sp)
     assert {(round(x.pitch, 6), round(x.yaw, 6)) for x in sp} == {(-0.25, -0.4)}
     assert int(d.info()["sent"]) >= len(sp)
     # while it turned left, the measured pan rate was positive
     turning = [s for s in rig.states if 0.05 < s.pan < pan - 0.05]
-    assert turning and all(s.pan_rate > 0 for s in turning)
+    assert turning
+    assert all(s.pan_rate > 0 for s in turning)
     info = d.info()
     assert info["malformed"] == info["timeouts"] == info["errors"] == 0
 
@@ -201,6 +216,7 @@ async def test_gimbal_reaches_the_target_with_our_signs(rig: Rig) -> None:
     assert emu.attitude == pytest.approx((-0.25, -0.4), abs=1e-3)  # holding
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
@@ -217,7 +233,8 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
         other.send(-0.3, 0.0, 0)
         await rig.state_where(lambda s: abs(s.pan + 0.3) < 1e-3, "the other client's target")
         ours = [x for x in emu.setpoints if x.compid == 191]
-        assert ours and not any(x.accepted for x in ours[-3:])
+        assert ours
+        assert not any(x.accepted for x in ours[-3:])
     finally:
         await other.close()
     assert emu.primary == (0, 0)
@@ -226,6 +243,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
 # --------------------------------------------------------------------------- faults
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_garbage_is_counted_and_never_changes_the_setpoint(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
@@ -243,11 +261,13 @@ async def test_garbage_is_counted_and_never_changes_the_setpoint(rig: Rig) -> No
     await until(lambda: int(d.info()["malformed"]) >= 5, "malformed counted")
     emu.garbage = None
     s = await rig.state_where(lambda s: True, "a state")
-    assert abs(s.pan + 0.1) < 1e-3 and s.fault == ""
+    assert abs(s.pan + 0.1) < 1e-3
+    assert s.fault == ""
     assert {(round(x.pitch, 6), round(x.yaw, 6)) for x in emu.setpoints} == {(-0.1, 0.1)}
     assert all(abs(st.pan - 1.0) > 0.5 for st in rig.states)  # the bad frame never published
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_nan_attitude_is_counted_not_published(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
@@ -263,6 +283,7 @@ async def test_nan_attitude_is_counted_not_published(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "recovery")
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
@@ -276,6 +297,7 @@ async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "recovery")
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_device_failure_flags_are_reported(rig: Rig) -> None:
     rig.emu.failure_flags = 32 | 2  # motor error, and at the pitch limit (not a fault)
@@ -285,6 +307,7 @@ async def test_device_failure_flags_are_reported(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "recovery")
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmulator) -> None:
     emulator.mute = True
@@ -293,7 +316,8 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
         await d.open(fake_bridge("test.gimbal"))
     await d.close()  # safe after a failed open
     await make_driver(emulator).close()  # and without one
-    assert emulator.setpoints == [] and emulator.commands == []
+    assert emulator.setpoints == []
+    assert emulator.commands == []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         d = MavlinkGimbalDriver(link=f"udp:127.0.0.1:{s.getsockname()[1]}", timeout_s=0.3)
@@ -302,6 +326,7 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
         await d.close()
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalEmulator) -> None:
     emulator.deny_control = True
@@ -313,7 +338,8 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
     d = make_driver(emulator, require_control=False)
     await d.open(fake_bridge("test.gimbal"))
     try:
-        assert d.info()["in_control"] == 0 and d.info()["errors"] == 1
+        assert d.info()["in_control"] == 0
+        assert d.info()["errors"] == 1
         assert emulator.primary == (0, 0)
     finally:
         await d.close()
@@ -321,6 +347,7 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
     assert [c[2] for c in emulator.commands].count(1001) == 2
 
 
+@pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
 async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> None:
     d = make_driver(emulator, on_close="neutral")

@@ -97,7 +97,8 @@ def test_frames_byte_exact() -> None:
 
 def test_decode_frame_checks_sync_and_checksum() -> None:
     f = decode_frame(PAN_REPLY_90)
-    assert f == Frame(1, 0, 0x59, 0x23, 0x28) and f.value == 9000
+    assert f == Frame(1, 0, 0x59, 0x23, 0x28)
+    assert f.value == 9000
     with pytest.raises(ValueError, match="checksum"):
         decode_frame(bytes.fromhex("FF 01 00 59 23 28 A6"))
     with pytest.raises(ValueError, match="sync"):
@@ -146,7 +147,8 @@ def test_decoder_frames_acks_garbage_and_splits() -> None:
         Frame(1, 0, 0x59, 0x23, 0x28),
         Ack(1, 0),
     ]
-    assert d.malformed == 1 and d.garbage_bytes == 9
+    assert d.malformed == 1
+    assert d.garbage_bytes == 9
     # a frame split over reads
     assert d.feed(PAN_REPLY_90[:3]) == []
     assert d.feed(PAN_REPLY_90[3:5]) == []
@@ -203,7 +205,7 @@ async def test_close_is_safe_without_open() -> None:
 
 @pytest.mark.timeout(30)
 @pytest.mark.parametrize("encoding", ["down_positive", "up_positive"])
-@pytest.mark.parametrize("kind", ["pty", "udp"])
+@pytest.mark.parametrize("kind", ["pty", pytest.param("udp", marks=pytest.mark.integration)])
 async def test_reaches_target_with_our_signs(kind: str, encoding: str) -> None:
     with PelcoDEmulator(udp_port=0, tilt_encoding=encoding) as emu:
         link = emu.pty_path if kind == "pty" else emu.udp_link
@@ -222,7 +224,9 @@ async def test_reaches_target_with_our_signs(kind: str, encoding: str) -> None:
                 ),
                 "the state to report the target",
             )
-            assert states.last.pan > 0 and states.last.tilt > 0 and states.last.fault == ""
+            assert states.last.pan > 0
+            assert states.last.tilt > 0
+            assert states.last.fault == ""
             drv.send(math.radians(-45.0), math.radians(-10.0), 0)  # 45 deg right, 10 deg up
             await until(
                 lambda: near_deg(emu.pan_cw, 45.0) and near_deg(emu.tilt_down, -10.0),
@@ -236,7 +240,8 @@ async def test_reaches_target_with_our_signs(kind: str, encoding: str) -> None:
             )
             up10 = 35000 if encoding == "down_positive" else 1000
             assert emu.commands[2:] == [("pan", 4500), ("tilt", up10)]
-            assert drv.info()["malformed"] == 0 and drv.info()["timeouts"] == 0
+            assert drv.info()["malformed"] == 0
+            assert drv.info()["timeouts"] == 0
         stop = bytes.fromhex("FF 01 00 00 00 00 01")
         await until(lambda: emu.frames[-1:] == [stop], "the stop command on close")
 
@@ -247,7 +252,8 @@ async def test_starting_position_is_read_in_our_conventions(emu: PelcoDEmulator)
     async with opened(emu.pty_path) as drv:
         s = drv.poll_state()
         assert s is not None
-        assert near(s.pan, math.radians(10.0)) and near(s.tilt, math.radians(-15.0))
+        assert near(s.pan, math.radians(10.0))
+        assert near(s.tilt, math.radians(-15.0))
         assert emu.commands == []  # opening moves nothing
 
 
@@ -275,7 +281,8 @@ async def test_general_replies_are_accepted_and_skipped() -> None:
             drv.send(math.radians(-20.0), math.radians(5.0), 0)
             await until(lambda: int(drv.info()["acks"]) >= 2, "the acks of the set commands")
             await until(lambda: near_deg(emu.pan_cw, 20.0), "the head to move")
-            assert drv.info()["malformed"] == 0 and drv.info()["timeouts"] == 0
+            assert drv.info()["malformed"] == 0
+            assert drv.info()["timeouts"] == 0
 
 
 @pytest.mark.timeout(30)
@@ -304,10 +311,12 @@ async def test_garbage_and_bad_checksums_are_counted_and_never_move_the_head(
         await until(lambda: int(drv.info()["foreign"]) >= 1, "the other head's frame skipped")
         assert int(drv.info()["timeouts"]) >= 2  # the garbled and the bad answers
         assert emu.commands == commands  # nothing written that was not asked for
-        assert near_deg(emu.pan_cw, 350.0) and near_deg(emu.tilt_down, 5.0)
+        assert near_deg(emu.pan_cw, 350.0)
+        assert near_deg(emu.tilt_down, 5.0)
         assert drv.info()["sent"] == 2
 
 
+@pytest.mark.integration  # UDP on loopback: network
 @pytest.mark.timeout(30)
 async def test_mute_head_counts_timeouts_and_reports_a_fault(emu: PelcoDEmulator) -> None:
     async with opened(emu.udp_link) as drv:
@@ -346,6 +355,7 @@ async def test_open_fails_on_a_missing_device() -> None:
     await drv.close()
 
 
+@pytest.mark.integration  # UDP on loopback: network
 @pytest.mark.timeout(30)
 async def test_udp_link_to_nobody_times_out() -> None:
     drv = PelcoDDriver(link=f"udp:127.0.0.1:{free_port()}", timeout_s=0.2)

@@ -69,7 +69,8 @@ def test_home_and_inquiry_are_byte_exact() -> None:
 )
 def test_encoder_refuses_out_of_range_fields(kwargs: dict[str, int]) -> None:
     args = {"address": 1, "pan": 0, "tilt": 0, "pan_speed": 1, "tilt_speed": 1} | kwargs
-    with pytest.raises(ValueError):
+    ((field, value),) = kwargs.items()
+    with pytest.raises(ValueError, match=f"^{field} must be .*, got {value}$"):
         encode_absolute(**args)
 
 
@@ -132,7 +133,7 @@ def test_framer_resynchronises_and_counts_garbage() -> None:
 
 
 def test_ip_header_is_byte_exact() -> None:
-    assert SEQUENCE_RESET == H("02 00 00 01 00 00 00 01 01")
+    assert H("02 00 00 01 00 00 00 01 01") == SEQUENCE_RESET
     assert encode_ip(0x0100, 0x01020304, H("81 01 06 04 FF")) == H(
         "01 00 00 05 01 02 03 04 81 01 06 04 FF"
     )
@@ -191,7 +192,7 @@ def test_driver_is_a_head_driver() -> None:
 # --------------------------------------------------------------------------- rigs
 
 
-@pytest.fixture(params=["pty", "udp"])
+@pytest.fixture(params=["pty", pytest.param("udp", marks=pytest.mark.integration)])
 def emulator(request: pytest.FixtureRequest) -> Iterator[ViscaEmulator]:
     with ViscaEmulator(request.param, max_counts_per_s=1500.0) as emu:
         yield emu
@@ -216,7 +217,8 @@ async def rig(emulator: ViscaEmulator) -> AsyncIterator[Rig]:
 async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
     first = rig.poll()
-    assert first is not None and first.fault == ""  # the start-up inquiry's answer
+    assert first is not None  # the start-up inquiry's answer
+    assert first.fault == ""
     await until(lambda: emu.inquiries >= 5, "a few inquiries")
     assert emu.commands == []  # nothing moves before the bridge asks
     if emu.transport == "udp":
@@ -247,7 +249,8 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
     # rates come from successive positions: moving right (negative pan) while it turns
     assert all(math.isfinite(s.pan_rate) and math.isfinite(s.tilt_rate) for s in rig.states)
     turning = [s for s in rig.states[mark:] if -pan + 0.01 < s.pan < pan - 0.01]
-    assert turning and all(s.pan_rate < 0 for s in turning)
+    assert turning
+    assert all(s.pan_rate < 0 for s in turning)
 
 
 @pytest.mark.timeout(30)
@@ -277,7 +280,8 @@ async def test_garbage_is_counted_and_never_moves_the_head(rig: Rig) -> None:
     emu.send_garbage(H("90 50 01 02 03 04 05 06 07 08 09 FF"))
     await until(lambda: int(d.info()["malformed"]) >= 10, "malformed replies counted")
     s = await rig.state_where(lambda s: True, "a state")
-    assert abs(s.pan - math.radians(5.0)) < 0.005 and s.fault == ""
+    assert abs(s.pan - math.radians(5.0)) < 0.005
+    assert s.fault == ""
     emu.garbage = None
     assert emu.commands == asked  # no position command the bridge did not ask for
     assert emu.position == asked[0]
@@ -291,7 +295,9 @@ async def test_wrong_length_replies_are_counted_not_published(rig: Rig) -> None:
     before = d.info()["malformed"]
     await until(lambda: int(d.info()["malformed"]) >= int(before) + 3, "malformed counted")
     s = await rig.state_where(lambda s: s.fault.startswith("no valid reply"), "the fault")
-    assert s.pan == 0.0 and s.tilt == 0.0  # the last good measurement, not the garbage
+    # the last good measurement, not the garbage
+    assert s.pan == 0.0
+    assert s.tilt == 0.0
     assert int(d.info()["timeouts"]) >= 1
     emu.wrong_length = False
     await rig.state_where(lambda s: s.fault == "", "recovery")
@@ -350,6 +356,7 @@ async def test_open_fails_with_connection_error_when_the_device_never_answers(
     await ViscaDriver(link=emulator.link).close()  # and without one
 
 
+@pytest.mark.integration  # UDP on loopback: network
 @pytest.mark.timeout(30)
 async def test_open_fails_on_a_silent_udp_port_and_a_missing_serial_device() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

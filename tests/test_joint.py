@@ -56,11 +56,16 @@ def test_joint_core_picks_the_supported_pair_and_reports_it() -> None:
     d = core.decide(T0, ORIGIN)
     cmd = d.commands["drive"]
     assert isinstance(cmd, DriveCommand)
-    assert cmd.curvature == pytest.approx(k0, abs=1e-9) and cmd.speed == pytest.approx(v0, abs=1e-9)
+    assert cmd.curvature == pytest.approx(k0, abs=1e-9)
+    assert cmd.speed == pytest.approx(v0, abs=1e-9)
     (rep,) = d.reports
-    assert rep.status == "ok" and rep.chosen_index == [30, 8] and rep.axes == core.axes
+    assert rep.status == "ok"
+    assert rep.chosen_index == [30, 8]
+    assert rep.axes == core.axes
     assert rep.decision == {"curvature": cmd.curvature, "speed": cmd.speed}
-    assert len(rep.smoothed) == 4 * core.grid.n and rep.space is None and rep.command is None
+    assert len(rep.smoothed) == 4 * core.grid.n
+    assert rep.space is None
+    assert rep.command is None
 
 
 def test_joint_core_weights_and_validity_come_from_the_store() -> None:
@@ -74,7 +79,9 @@ def test_joint_core_weights_and_validity_come_from_the_store() -> None:
     assert statuses == {"a": "valid", "b": "valid", "old": "unknown"}
     cmd = d.commands["drive"]
     assert isinstance(cmd, DriveCommand)
-    assert cmd.curvature < 0 and cmd.speed < float(vs[8])  # the heavier behavior wins
+    # the heavier behavior wins
+    assert cmd.curvature < 0
+    assert cmd.speed < float(vs[8])
     wrong = JointCore("drive", {"speed_bins": 8})
     assert wrong.store.offer("votes/drive/a", grid_vote(core, "a", (0.0, 0.5)), T0) is None
     assert {b.status for b in wrong.decide(T0, ORIGIN).reports[0].behaviors} == {"space"}
@@ -94,7 +101,8 @@ def test_joint_avoid_couples_turn_and_speed() -> None:
         ranges=ranges.tobytes(),
     )
     votes = b.vote(Inputs(scan=scan, state=None))
-    assert votes is not None and votes.shape == b.space.shape
+    assert votes is not None
+    assert votes.shape == b.space.shape
     ks, vs = b.space.values
     straight, left = int(np.argmin(np.abs(ks))), int(np.argmin(np.abs(ks - 0.4)))
     fast, slow = int(np.argmin(np.abs(vs - 1.5))), int(np.argmin(np.abs(vs - 0.5)))
@@ -110,7 +118,9 @@ def test_joint_seek_wants_the_goal_arc_at_cruise_speed() -> None:
     assert votes is not None
     i, j = np.unravel_index(int(np.argmax(votes)), votes.shape)
     ks, vs = b.space.values
-    assert ks[i] > 0.1 and abs(vs[j] - 1.0) <= 0.1  # turn left toward the goal, at cruise
+    # turn left toward the goal, at cruise
+    assert ks[i] > 0.1
+    assert abs(vs[j] - 1.0) <= 0.1
 
 
 def test_damn_check_accepts_the_joint_deployment_and_refuses_a_wrong_grid(tmp_path: Path) -> None:
@@ -146,4 +156,5 @@ def test_joint_mission_reaches_the_goal_over_zenoh(tmp_path: Path) -> None:
     )
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout.strip().splitlines()[-1])
-    assert s["reached_goal"] is True and s["collisions"] == 0, s
+    assert s["reached_goal"] is True, s
+    assert s["collisions"] == 0, s

@@ -19,6 +19,7 @@ LAYERS: dict[str, int] = {
     "geometry": 1,
     "camera": 1,
     "figure3": 1,
+    "extras": 1,
     "version": 1,
     "scenarios": 1,
     "messages": 2,
@@ -29,6 +30,7 @@ LAYERS: dict[str, int] = {
     "clock": 4,
     "bus": 4,
     "node": 4,
+    "group": 4,
     "behavior": 5,
     "arbiters": 5,
     "arbiter": 5,
@@ -42,6 +44,7 @@ LAYERS: dict[str, int] = {
     "figure4": 6,
     "figure5": 6,
     "record": 6,
+    "operator": 6,
     "testing": 6,
     "cli": 6,
     "__main__": 6,
@@ -124,6 +127,8 @@ def test_public_api_is_exact_and_sorted() -> None:
     assert len(set(damn.__all__)) == len(damn.__all__)
     for name in damn.__all__:
         assert hasattr(damn, name), name
-    public = {n for n in vars(damn) if not n.startswith("_")} - {"annotations"}
+    # `import damn` is lazy (PEP 562): dir() lists every name, loaded or not
+    helpers = {"annotations", "importlib", "TYPE_CHECKING", "Any"}
+    public = {n for n in dir(damn) if not n.startswith("_")} - helpers
     submodules = {n for n in public if isinstance(getattr(damn, n), type(damn))}
     assert public - submodules == set(damn.__all__) - {"__version__"}

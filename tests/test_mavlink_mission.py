@@ -91,7 +91,8 @@ def test_deployment_checks() -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     dep = load_deployment(DEPLOYMENT, {"mavlink": "udpout:127.0.0.1:1", "goal": [1.0, 2.0]})
     bridge = dep.by_name("bridge").params
-    assert bridge["driver"] == "mavlink" and bridge["connection"] == "udpout:127.0.0.1:1"
+    assert bridge["driver"] == "mavlink"
+    assert bridge["connection"] == "udpout:127.0.0.1:1"
     assert dep.by_name("seek_goal").params["goal"] == [1.0, 2.0]
     assert dep.by_name("goal_approach").params["goal"] == [1.0, 2.0]
     assert not dep.sim_time
@@ -134,7 +135,8 @@ async def test_emulated_mavlink_rover_drives_the_mission_to_the_goal(tmp_path: P
         assert rover_proc.poll() is None  # the emulator is not part of the deployment
         events = rover_log(log)
     for name, child in sup.children.items():
-        assert child.proc is not None and child.proc.returncode is not None, name
+        assert child.proc is not None, name
+        assert child.proc.returncode is not None, name
         assert not group_alive(child.proc.pid), f"{name}: process group still alive"
     assert sup.transport is None
     setpoints = [e for e in events if e["msg"] == "setpoint"]

@@ -8,6 +8,7 @@ payloads are refused with the documented reason (docs/protocol.md).
 from __future__ import annotations
 
 import json
+import re
 import string
 import struct
 from collections.abc import Callable
@@ -427,7 +428,7 @@ def _decode_all(data: bytes) -> None:
         try:
             msg = codec.decode(data)
         except WireError as e:
-            assert e.reason in WIRE_REASONS
+            assert e.reason in WIRE_REASONS  # noqa: PT017  random bytes may decode or not; only a raise is checked here
         else:
             msg.check()
 
@@ -694,7 +695,6 @@ BAD_VALUES: list[tuple[str, tuple[Any, ...], Any, str]] = [
     ("TurnVotes", ("votes",), pack_f32([0, 0, 1.5, 0, 0]), "range"),
     ("TurnVotes", ("votes",), pack_f32([0, 0, -1.0001, 0, 0]), "range"),
     ("SpeedVotes", ("votes",), pack_f32([0, 0, 2, 0, 0]), "range"),
-    ("SpeedVotes", ("max_speed",), -0.5, "range"),
     ("TurnVotes", ("header", "ttl_s"), 0.0, "range"),
     ("TurnVotes", ("header", "ttl_s"), -1.0, "range"),
     ("TurnVotes", ("space", "lo"), 0.125, "range"),
@@ -730,6 +730,8 @@ def test_speed_votes_needs_max_speed_or_space() -> None:
     assert reason_of(ANY_CODEC, pack(obj)) == "schema"
     obj["max_speed"] = 0.0
     assert ANY_CODEC.decode(pack(obj)).max_speed == 0.0
+    obj["max_speed"] = -0.5  # asks to reverse; the arbiter decides how far it may
+    assert ANY_CODEC.decode(pack(obj)).max_speed == -0.5
 
 
 def test_not_a_map_is_schema() -> None:
@@ -773,7 +775,8 @@ def test_builtins_round_trip_turn_votes(msg: TurnVotes) -> None:
     data = to_builtins(msg)
     assert isinstance(data["votes"], list)
     assert all(isinstance(x, float) for x in data["votes"])
-    assert data["type"] == "TurnVotes" and data["v"] == 1
+    assert data["type"] == "TurnVotes"
+    assert data["v"] == 1
     assert from_builtins(data) == msg
     assert from_builtins(json.loads(json.dumps(data))) == msg
     assert from_builtins(data, TurnVotes) == msg
@@ -810,7 +813,9 @@ def test_from_builtins_lists_become_float32_bytes() -> None:
     msg = from_builtins(data)
     assert isinstance(msg, TurnVotes)
     assert msg.votes == struct.pack("<3f", -1.0, 0.5, 1.0)
-    assert msg.v == 1 and msg.header.ttl_s == 1.0 and msg.header.pose.frame == "odom"
+    assert msg.v == 1
+    assert msg.header.ttl_s == 1.0
+    assert msg.header.pose.frame == "odom"
     region = from_builtins(
         {
             "type": "RegionVotes",
@@ -930,7 +935,7 @@ def test_topics_keys() -> None:
 @pytest.mark.parametrize("builder", sorted(BUILDERS))
 @pytest.mark.parametrize("bad", BAD_NAMES, ids=repr)
 def test_topics_reject_bad_names(builder: str, bad: str) -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^invalid \w+ " + re.escape(f"{bad!r}: use letters")):
         BUILDERS[builder](bad)
 
 
@@ -949,12 +954,12 @@ def test_check_name_names_what_is_wrong() -> None:
 
 
 def test_check_name_rejects_trailing_newline() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"invalid name 'turn\\n'"):
         check_name("turn\n")
 
 
 def test_check_name_rejects_leading_at() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="invalid name '@x'"):
         check_name("@x")
 
 
@@ -1036,3 +1041,99 @@ def test_concrete_key_matches_itself_and_its_prefixes(
     assert not keyexpr_matches(key, key + "/x")
     assert not keyexpr_matches(key + "/*", key)
     assert keyexpr_matches(key + "/**", key)
+
+
+@FUZZ
+@given(
+    words=st.lists(st.integers(0, 2**32 - 1), min_size=1, max_size=40),
+    edges=st.lists(
+        st.sampled_from(
+            [
+                0x00000000,
+                0x80000000,
+                0x3F800000,
+                0xBF800000,
+                0x3F800001,
+                0xBF800001,
+                0x7F800000,
+                0xFF800000,
+                0x7FC00000,
+                0xFFC00000,
+                0x3F7FFFFF,
+                0x00000001,
+            ]
+        ),
+        max_size=5,
+    ),
+)
+def test_unit_vote_fast_path_agrees_with_numpy(words: list[int], edges: list[int]) -> None:
+    """The bit-pattern check of votes in [-1, +1] accepts exactly what max(|v|) <= 1 does."""
+    import numpy as np
+
+    from damn.messages import WireError, _unit_votes
+
+    data = struct.pack(f"<{len(words) + len(edges)}I", *words, *edges)
+    values = np.frombuffer(data, "<f4")
+    with np.errstate(invalid="ignore"):
+        expected = bool(np.abs(values).max() <= 1.0)
+    try:
+        _unit_votes("votes", data, values.size)
+        accepted = True
+    except WireError:
+        accepted = False
+    assert accepted == expected
+
+
+@FUZZ
+@given(
+    words=st.lists(st.integers(0, 2**64 - 1), min_size=0, max_size=40),
+    edges=st.lists(
+        st.sampled_from(
+            [
+                0,
+                1 << 63,
+                0x3FF0000000000000,
+                0xBFF0000000000000,
+                0x3FF0000000000001,
+                0xBFF0000000000001,
+                0x7FF0000000000000,
+                0xFFF0000000000000,
+                0x7FF8000000000000,
+                0x3FEFFFFFFFFFFFFF,
+                1,
+            ]
+        ),
+        max_size=5,
+    ),
+)
+def test_in_unit_range_agrees_with_numpy(words: list[int], edges: list[int]) -> None:
+    """The float64 bit-pattern check (a behavior's votes before packing) agrees with numpy."""
+    import numpy as np
+
+    from damn.messages import in_unit_range
+
+    values = np.frombuffer(struct.pack(f"<{len(words) + len(edges)}Q", *words, *edges), "<f8")
+    values = values.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        expected = bool(values.size == 0 or np.abs(values).max() <= 1.0)
+    assert in_unit_range(values) == expected
+
+
+@pytest.mark.parametrize("n", [1, 511, 512, 513, 2000])
+@pytest.mark.parametrize("bad", [None, 1.5, -1.0000001, float("nan"), float("inf"), -float("inf")])
+def test_unit_vote_check_on_both_paths(n: int, bad: float | None) -> None:
+    """Below and above the size where the check switches from bit patterns to numpy."""
+    import numpy as np
+
+    from damn.messages import WireError, _unit_votes, in_unit_range
+
+    a = np.linspace(-1.0, 1.0, n)
+    if bad is not None:
+        a[n // 2] = bad
+    assert in_unit_range(a) == (bad is None)
+    data = a.astype("<f4").tobytes()
+    if bad is None:
+        _unit_votes("votes", data, n)
+    else:
+        with pytest.raises(WireError):
+            _unit_votes("votes", data, n)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 from typing import Any
 
 import pytest
@@ -11,8 +12,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from damn.arbiter import ArbiterNode
-from damn.modes import ModeManager, ModesSpec, exclusive_violations, next_mode, weight_tables
+from damn.bus import Bus
+from damn.messages import Pose2D, SpeedCommand, VehicleState, WeightTable
+from damn.modes import (
+    ModeManager,
+    ModesSpec,
+    Watch,
+    exclusive_violations,
+    next_mode,
+    weight_tables,
+)
 from damn.node import serve
+from damn.testing import wait_all_idle
+from damn.topics import Topics
 from damn.transport import MemoryNetwork, MemoryTransport
 
 from .conftest import wait_for
@@ -72,7 +84,8 @@ async def test_operator_override_cannot_break_exclusive_group() -> None:
             ).encode(),
         )
     )
-    assert reply["ok"] is False and "exclusive" in reply["error"]
+    assert reply["ok"] is False
+    assert "exclusive" in reply["error"]
     mm.set_weight("turn", "teleop", 2.0)
     assert mm.tables()["turn"]["teleop"] == 2.0
     task.cancel()
@@ -98,13 +111,14 @@ async def test_arbiter_applies_mode_change_next_cycle_and_restarted_arbiter_asks
 
     arb, arb_task = await start_arbiter()
     core, store = arb.cores[0], arb.stores[0]
-    assert store.mode == "road" and store.weights == SPEC["table"]["road"]["turn"]
+    assert store.mode == "road"
+    assert store.weights == SPEC["table"]["road"]["turn"]
     before = core.seq
     mm.set_mode("offroad", "test")
-    await asyncio.sleep(0)
+    await wait_all_idle()
     for _ in range(3):
         clock.advance(0.1)
-        await asyncio.sleep(0.01)
+        await wait_all_idle()
     await wait_for(lambda: store.mode == "offroad", what="offroad applied")
     assert core.seq <= before + 3  # applied within the next cycles, state kept
     arb_task.cancel()
@@ -115,3 +129,144 @@ async def test_arbiter_applies_mode_change_next_cycle_and_restarted_arbiter_asks
     arb2_task.cancel()
     mm_task.cancel()
     await asyncio.gather(arb2_task, mm_task, return_exceptions=True)
+
+
+# ----------------------------------------------------------------------- zones, recovery
+
+WATCHED: dict[str, Any] = {
+    "initial": "road",
+    "exclusive": [["back_out", "avoid"]],
+    "table": {
+        "road": {"turn": {"avoid": 1.0}, "speed": {"cruise": 1.0}},
+        "approach": {"turn": {"avoid": 1.0}, "speed": {"cruise": 1.0}},
+        "recovery": {"turn": {"back_out": 1.0}, "speed": {"reverse": 1.0}},
+    },
+    "transitions": [{"from": "road", "event": "near_goal", "to": "approach"}],
+    "zones": [{"event": "near_goal", "center": [40.0, 0.0], "radius_m": 6.0}],
+    "recovery": {
+        "mode": "recovery",
+        "goal": [40.0, 0.0],
+        "stall_s": 4.0,
+        "progress_m": 0.5,
+        "stopped_s": 2.0,
+        "back_m": 1.0,
+        "timeout_s": 8.0,
+    },
+}
+
+
+def _stall(w: Watch, mode: str, t0: float, t1: float, x: float = 30.0) -> list[str]:
+    """Hold the vehicle at ``x`` with the speed command at 0 from t0 to t1 (10 Hz), until
+    the first event (the manager changes the mode then)."""
+    for i in range(round((t1 - t0) * 10) + 1):
+        t = t0 + i / 10
+        w.pose(t, x, 0.0)
+        w.speed_command(t, 0.0)
+        events = [e for e, _ in w.check(mode)]
+        if events:
+            return events
+    return []
+
+
+def test_stuck_needs_both_no_progress_and_a_held_stop() -> None:
+    w = Watch(ModesSpec.model_validate(WATCHED))
+    assert _stall(w, "road", 0.0, 3.9) == []  # not yet stall_s
+    assert _stall(w, "road", 4.0, 4.0) == ["stuck"]
+    assert w.left == "road"
+    assert w.recoveries == 1
+    # Creeping toward the goal is progress, whatever the speed command says.
+    w = Watch(ModesSpec.model_validate(WATCHED))
+    for i in range(100):
+        t = i / 10
+        w.pose(t, 20.0 + 0.2 * t, 0.0)
+        w.speed_command(t, 0.0)
+        assert w.check("road") == []
+    # Standing still while the arbiter commands motion (e.g. pushing a wall) is not
+    # "held at zero by the speed arbiter".
+    w = Watch(ModesSpec.model_validate(WATCHED))
+    for i in range(100):
+        w.pose(i / 10, 30.0, 0.0)
+        w.speed_command(i / 10, 0.3)
+        assert w.check("road") == []
+
+
+def test_recovery_hands_back_after_backing_out_or_on_timeout() -> None:
+    w = Watch(ModesSpec.model_validate(WATCHED))
+    assert _stall(w, "road", 0.0, 4.0)[-1] == "stuck"
+    w.pose(4.5, 29.5, 0.0)
+    assert w.check("recovery") == []  # 0.5 m of 1.0
+    w.pose(5.0, 28.9, 0.1)
+    assert [e for e, _ in w.check("recovery")] == ["recovered"]
+    # A fresh stall window afterwards: no immediate second recovery.
+    assert _stall(w, "road", 5.1, 8.9, x=28.9) == []
+    assert _stall(w, "road", 9.0, 9.2, x=28.9) == ["stuck"]
+    t_stuck = w.entered[0] if w.entered else math.nan
+    # Blocked behind too: the timeout hands back.
+    assert _stall(w, "recovery", 9.3, t_stuck + 7.9, x=28.9) == []
+    assert _stall(w, "recovery", t_stuck + 8.0, t_stuck + 8.2, x=28.9) == ["recovered"]
+    assert w.recoveries == 2
+
+
+def test_a_zone_fires_on_each_entry() -> None:
+    w = Watch(ModesSpec.model_validate({**WATCHED, "recovery": None}))
+    seen = []
+    for t, x in enumerate([30.0, 33.0, 33.9, 34.5, 36.0, 33.0, 35.0]):
+        w.pose(float(t), x, 0.0)
+        seen.append([e for e, _ in w.check("road")])
+    assert seen == [[], [], [], ["near_goal"], [], [], ["near_goal"]]
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"recovery": {"mode": "nope", "goal": [0, 0]}}, "recovery.mode: unknown mode 'nope'"),
+        ({"recovery": {"mode": "road", "goal": [0, 0]}}, "must not be the initial mode"),
+        ({"zones": [{"event": "e", "center": [0, 0], "radius_m": 0}]}, "radius_m"),
+        ({"recovery": {"mode": "recovery", "goal": [0, 0], "stall_s": -1}}, "stall_s"),
+    ],
+)
+def test_bad_zones_and_recovery_are_refused(change: dict[str, Any], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        ModesSpec.model_validate({**WATCHED, **change})
+
+
+async def test_the_manager_switches_to_recovery_and_back() -> None:
+    from damn.clock import ManualClock
+
+    net = MemoryNetwork()
+    clock = ManualClock(10**18)
+    mm = ModeManager("modes", ns="t", modes=WATCHED, watch_hz=10)
+    task = asyncio.create_task(serve(mm, MemoryTransport(net), clock=clock))
+    await wait_for(lambda: hasattr(mm, "_pubs"))
+    bus = Bus(MemoryTransport(net))
+    topics = Topics("t")
+    state = bus.publisher(topics.state("vehicle"), VehicleState)
+    speed = bus.publisher(topics.cmd("speed"), SpeedCommand)
+    tables = bus.subscribe(topics.weights("turn"), WeightTable, capacity=100)
+
+    async def drive(seconds: float, x: float, v: float) -> None:
+        for _ in range(round(seconds * 10)):
+            now = clock.now_ns()
+            state.publish(
+                VehicleState(stamp_ns=now, pose=Pose2D(x=x, y=0.0, theta=0.0), speed=0, curvature=0)
+            )
+            speed.publish(SpeedCommand(source="arbiter", seq=0, stamp_ns=now, speed=v))
+            await wait_all_idle()  # every delivery and wake-up done
+            clock.advance(0.1)
+            await wait_all_idle()
+
+    await drive(3.0, 30.0, 0.0)
+    assert mm.mode == "road"
+    await drive(3.0, 30.0, 0.0)
+    await wait_for(lambda: mm.mode == "recovery", what="recovery")
+    await wait_for(
+        lambda: any(m.weights == {"back_out": 1.0} for _, m in tables.drain()),
+        what="the recovery table published",
+    )
+    await drive(1.0, 28.8, -0.4)
+    await wait_for(lambda: mm.mode == "road", what="handed back")
+    assert mm.info()["recoveries"] == "1"
+    await drive(0.5, 35.0, 1.0)
+    await wait_for(lambda: mm.mode == "approach", what="the zone's phase")
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)

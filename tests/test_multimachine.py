@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.integration
+pytestmark = pytest.mark.netns
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -20,10 +20,14 @@ def test_default_scenario_fusion_reaches_goal() -> None:
     assert r["collisions"] == 0
     assert r["min_clearance_m"] > 0
     assert r["cycles_without_command"] <= 2  # only before the first votes
-    assert r["watchdog_stops"] == 0 and r["bad_messages"] == 0
-    assert r["strategy"] == "fusion" and r["interpolate"] is True and r["seed"] == 0
+    assert r["watchdog_stops"] == 0
+    assert r["bad_messages"] == 0
+    assert r["strategy"] == "fusion"
+    assert r["interpolate"] is True
+    assert r["seed"] == 0
     traj = r["trajectory"]
-    assert len(traj) > 10 and all(len(p) == 2 for p in traj)
+    assert len(traj) > 10
+    assert all(len(p) == 2 for p in traj)
     assert abs(traj[-1][0] - 40.0) < 1.0  # the default scenario's goal is (40, 0)
     for key in ("path_length_m", "path_ratio", "sign_flips", "mean_abs_dk", "duration_s"):
         assert key in r
@@ -65,7 +69,8 @@ def test_ablation_overrides_and_disable() -> None:
         disable=("right",),
         params={"goal": {"rate_hz": 5.0}},
     )
-    assert r["disabled"] == ["right"] and r["overrides"] == {"goal": {"rate_hz": 5.0}}
+    assert r["disabled"] == ["right"]
+    assert r["overrides"] == {"goal": {"rate_hz": 5.0}}
     assert r["reached_goal"]
     with pytest.raises(ValueError, match="no process named"):
         run_lockstep(
@@ -94,13 +99,15 @@ def test_run_suite_writes_results_table_and_plots(tmp_path: Path) -> None:
         assert (tmp_path / name).stat().st_size > 0
     assert len(json.loads((tmp_path / "results.json").read_text())) == 2
     md = (tmp_path / "results.md").read_text()
-    assert "| fusion |" in md and "goal reached" in md
+    assert "| fusion |" in md
+    assert "goal reached" in md
 
 
 def test_default_scenarios() -> None:
     specs = default_scenarios()
     assert len(specs) >= 20
-    assert "default" in specs and "average_trap" in specs
+    assert "default" in specs
+    assert "average_trap" in specs
     kinds = {s.split(":")[1] for s in specs if s.startswith("gen:")}
     assert kinds == {"clutter", "corridor", "u_trap", "road", "narrow_gap"}
 
@@ -109,6 +116,7 @@ def test_the_path_arbiter_runs_in_lockstep_on_the_default_scenario() -> None:
     """The benchmark's ``path`` column: deployments/path.toml, the same scenario."""
     kw: dict[str, Any] = {"scenario": "default", "seed": 0, "strategy": "path", "interpolate": True}
     r = run_lockstep(ROOT / "deployments" / "path.toml", **kw)
-    assert r["reached_goal"] is True and r["collisions"] == 0, {k: r[k] for k in ("reason",)}
+    assert r["reached_goal"] is True, {k: r[k] for k in ("reason",)}
+    assert r["collisions"] == 0, {k: r[k] for k in ("reason",)}
     with pytest.raises(ValueError, match="does not match"):
         run_lockstep(DEMO, **kw)

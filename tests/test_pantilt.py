@@ -69,7 +69,8 @@ def test_non_finite_commands_are_refused() -> None:
     b = bridge()
     assert not b.gate.submit(cmd(math.nan, 0.0), 0)
     assert not b.gate.submit(cmd(0.0, math.inf), 0)
-    assert b.counters.rejected == 2 and b.gate.latest is None
+    assert b.counters.rejected == 2
+    assert b.gate.latest is None
 
 
 @pytest.mark.parametrize(
@@ -153,7 +154,8 @@ async def test_the_head_follows_commands_within_rate_limits_and_holds_on_loss(
         await wait_for(lambda: len(hw.items) >= n + 30, what="commands after the loss")
         assert all((m.pan, m.tilt) == pytest.approx((0.8, 0.4)) for m in hw.messages[n:])
         info = await info_of(c.transport)
-        assert info["mode"] == "watchdog_stop" and int(info["stops_by_watchdog"]) == 1
+        assert info["mode"] == "watchdog_stop"
+        assert int(info["stops_by_watchdog"]) == 1
 
 
 @pytest.mark.integration
@@ -206,7 +208,8 @@ async def wait_for_info(c: Any, cond: Any, what: str, timeout: float = 15.0) -> 
 @pytest.mark.integration
 async def test_malformed_commands_never_move_the_head(port: int, tmp_path: Path) -> None:
     async with open_cluster(port, tmp_path) as c:
-        assert c.bus is not None and c.transport is not None
+        assert c.bus is not None
+        assert c.transport is not None
         hw, states = await _start(c, deadline_s=0.5)
         key = c.topics.cmd("regard")
         nan = PanTiltCommand(source="regard", seq=1, stamp_ns=0, pan=math.nan, tilt=0.0)
@@ -290,7 +293,8 @@ async def test_each_device_driver_aims_its_emulated_head_through_the_bridge(
             c.kill(emu)
             c.reap(emu)
             dead = await states.wait(lambda s: s.fault != "", timeout=30, what="a fault")
-            assert math.isfinite(dead.pan) and math.isfinite(dead.tilt)
+            assert math.isfinite(dead.pan)
+            assert math.isfinite(dead.tilt)
         finally:
             aim.cancel()
         info = await info_of(c.transport)

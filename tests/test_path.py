@@ -143,11 +143,15 @@ def test_the_report_has_the_candidates_and_contributions() -> None:
     c.store.offer(KEY + "goal", vote("goal", [20.0], [0.0], [1.0]), 0)
     c.store.offer(KEY + "obst", vote("obst", [10.0], [2.0], [-1.0]), 0)
     (rep,) = c.decide(0, ORIGIN).reports
-    assert rep.status == "ok" and rep.space is not None and rep.space.n == 51
+    assert rep.status == "ok"
+    assert rep.space is not None
+    assert rep.space.n == 51
     assert len(unpack_f32(rep.weighted)) == 51
     lines = {b.name: b for b in rep.behaviors}
-    assert lines["goal"].contribution is not None and lines["goal"].contribution > 0
-    assert lines["obst"].contribution is not None and lines["obst"].contribution <= 0
+    assert lines["goal"].contribution is not None
+    assert lines["goal"].contribution > 0
+    assert lines["obst"].contribution is not None
+    assert lines["obst"].contribution <= 0
     total = sum(b.contribution or 0.0 for b in rep.behaviors)
     assert total == pytest.approx(rep.decision["eu"], abs=1e-9)
 
@@ -168,7 +172,8 @@ def test_bad_elements_are_refused_and_never_move_the_vehicle(
     c = core()
     msg = msgspec.structs.replace(vote("bad", [10.0], [0.0], [1.0]), **{field: bad})
     c.store.ingest([(KEY + "bad", encode(msg))], 0)
-    assert c.store.refused[reason] == 1 and not c.store.kept
+    assert c.store.refused[reason] == 1
+    assert not c.store.kept
     assert c.decide(0, ORIGIN).commands == {}  # no vote: no command (the bridge stops)
 
 
@@ -180,15 +185,14 @@ def test_a_million_elements_and_a_far_future_stamp_are_refused() -> None:
     assert c.store.refused["length"] == 1
     c.store.offer(KEY + "future", vote("future", [20.0], [0.0], [1.0], stamp_ns=3600 * NS), 0)
     d = c.decide(0, ORIGIN)
-    assert d.commands == {} and {b.name: b.status for b in d.reports[0].behaviors} == {
-        "future": "future"
-    }
+    assert d.commands == {}
+    assert {b.name: b.status for b in d.reports[0].behaviors} == {"future": "future"}
 
 
 def test_config_is_checked() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"speed_mps\s+Input should be greater than 0"):
         PathConfig(speed_mps=0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"latency_s\s+Input should be a finite number"):
         PathConfig(latency_s=math.nan)
 
 
@@ -199,10 +203,15 @@ def test_under_latency_the_path_arbiter_stays_on_the_road_where_pursuit_oscillat
 
     turn = run_one("turn", 1.5, duration_s=25.0)
     path = run_one("path", 1.5, duration_s=25.0)
-    assert not path["left_road"] and path["overshoot_m"] < 0.5 and path["rms_last10_m"] < 0.1
-    assert turn["left_road"] and turn["rms_last10_m"] > 10 * path["rms_last10_m"]
+    assert not path["left_road"]
+    assert path["overshoot_m"] < 0.5
+    assert path["rms_last10_m"] < 0.1
+    assert turn["left_road"]
+    assert turn["rms_last10_m"] > 10 * path["rms_last10_m"]
     calm = run_one("turn", 0.0, duration_s=25.0)
-    assert not calm["left_road"] and calm["rms_last10_m"] < 0.1  # without latency both settle
+    # without latency both settle
+    assert not calm["left_road"]
+    assert calm["rms_last10_m"] < 0.1
 
 
 def test_the_pre_blurred_field_matches_the_exact_sum() -> None:

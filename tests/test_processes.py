@@ -35,8 +35,8 @@ async def test_two_processes_exchange_typed_messages(port: int, tmp_path: Path) 
     """A behavior process publishes TurnVotes; a `damn echo` process decodes them."""
     async with open_cluster(port, tmp_path) as c:
         echo = c.spawn("echo", ["-m", "damn", "echo", "damn/test/votes/**", "--count", "3"])
-        # echo must be subscribed before it counts; it prints only decoded messages.
-        await asyncio.sleep(1.0)
+        # The talker votes until echo has counted three (echo prints only decoded messages),
+        # whichever of the two is ready first: nothing to wait for in between.
         c.node("behaviors.scripted:Bump", "talker", desired=0.05, rate_hz=20)
         assert await asyncio.to_thread(c.reap, echo, 30) == 0
         lines = [json.loads(x) for x in echo.output().splitlines() if x.startswith("{")]
@@ -45,7 +45,8 @@ async def test_two_processes_exchange_typed_messages(port: int, tmp_path: Path) 
             assert line["key"] == "damn/test/votes/turn/talker"
             assert line["type"] == "TurnVotes"
             assert line["header"]["source"] == "talker"
-            assert line["votes"]["n"] == 51 and line["votes"]["argmax"] == 35  # 0.05 1/m
+            assert line["votes"]["n"] == 51
+            assert line["votes"]["argmax"] == 35  # 0.05 1/m
         seqs = [x["header"]["seq"] for x in lines]
         assert seqs == sorted(seqs)
 
@@ -84,7 +85,8 @@ def _garbage() -> dict[str, list[bytes]]:
 
 async def test_garbage_is_counted_and_dropped_by_a_live_arbiter(port: int, tmp_path: Path) -> None:
     async with open_cluster(port, tmp_path) as c:
-        assert c.bus is not None and c.transport is not None
+        assert c.bus is not None
+        assert c.transport is not None
         reports = Collector(c.bus, c.topics.report("turn"), ArbiterReport)
         try:
             c.node("damn.arbiter:ArbiterNode", "turn", rate_hz=20)
@@ -98,7 +100,7 @@ async def test_garbage_is_counted_and_dropped_by_a_live_arbiter(port: int, tmp_p
                     for i, p in enumerate(payloads):
                         key = c.topics.votes("turn", f"evil-{reason}-{i}-{r}")
                         c.transport.publisher(key).put(p)
-                await asyncio.sleep(0.05)
+                await asyncio.sleep(0.05)  # paced in rounds (no burst to drop), not a wait
             codec: Codec[NodeStatus] = Codec(NodeStatus)
 
             async def arbiter_stats() -> dict[str, int]:
@@ -153,7 +155,8 @@ async def test_graceful_shutdown_closes_session(port: int, tmp_path: Path, sig: 
                 break
             await asyncio.sleep(0.1)
         status = ANY_CODEC.decode(replies[0][1])
-        assert isinstance(status, NodeStatus) and status.pid == b.proc.pid
+        assert isinstance(status, NodeStatus)
+        assert status.pid == b.proc.pid
         c.kill(b, sig)
         ev = await asyncio.wait_for(watch.recv(), 20)
         assert not ev.alive  # token undeclared on the way out
@@ -175,13 +178,17 @@ async def test_record_and_inspect_commands(port: int, tmp_path: Path) -> None:
         rec = c.spawn(
             "record", ["-m", "damn", "record", "damn/test/votes/**", "--count", "5", "-o", str(out)]
         )
-        await asyncio.sleep(1.0)
+        # The talker votes until the recorder has five, whichever of the two is ready first.
         c.node("behaviors.scripted:Bump", "talker", desired=0.05, rate_hz=20)
         assert await asyncio.to_thread(c.reap, rec, 30) == 0, rec.output()
-    r = subprocess.run(
-        [sys.executable, "-m", "damn", "inspect", str(out)], capture_output=True, text=True
+    r = await asyncio.to_thread(
+        subprocess.run,
+        [sys.executable, "-m", "damn", "inspect", str(out)],
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
-    assert summary["messages"] == 5 and summary["bad"] == 0
+    assert summary["messages"] == 5
+    assert summary["bad"] == 0
     assert summary["keys"]["damn/test/votes/turn/talker"]["types"] == {"TurnVotes": 5}

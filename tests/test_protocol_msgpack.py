@@ -426,6 +426,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "contribution": None,
             }
         ],
+        pose={"x": 1.5, "y": -0.25, "theta": 0.5, "frame": "odom"},
     ),
     "NodeStatus": _m(
         "NodeStatus",
@@ -601,10 +602,12 @@ def test_missing_v_is_read_as_1() -> None:
 def test_nil_for_optional_fields() -> None:
     obj = dict(BUILT["SpeedVotes"], space=None, votes=b"")
     msg = ANY_CODEC.decode(packb(obj))
-    assert msg.space is None and msg.max_speed == 1.5
+    assert msg.space is None
+    assert msg.max_speed == 1.5
     report = dict(BUILT["ArbiterReport"], space=None, command=None)
     msg = ANY_CODEC.decode(packb(report))
-    assert msg.space is None and msg.command is None
+    assert msg.space is None
+    assert msg.command is None
 
 
 def _with_unknown_fields(obj: dict[str, Any], name: str) -> dict[str, Any]:
@@ -704,11 +707,13 @@ def check_documented(obj: Any, wire: str, expected: Any, where: str) -> None:
         assert isinstance(obj, dict), where
         check_struct(obj, m.group(1), expected, where, message=False)
     elif m := re.fullmatch(r"array of (.+)", wire):
-        assert isinstance(obj, list) and len(obj) == len(expected), where
+        assert isinstance(obj, list), where
+        assert len(obj) == len(expected), where
         for i, (o, e) in enumerate(zip(obj, expected, strict=True)):
             check_documented(o, m.group(1), e, f"{where}[{i}]")
     elif m := re.fullmatch(r"map str → (.+)", wire):
-        assert isinstance(obj, dict) and set(obj) == set(expected), where
+        assert isinstance(obj, dict), where
+        assert set(obj) == set(expected), where
         for k, v in obj.items():
             assert isinstance(k, str), where
             check_documented(v, m.group(1), expected[k], f"{where}[{k!r}]")
@@ -723,7 +728,9 @@ def check_struct(obj: dict[str, Any], name: str, msg: Any, where: str, *, messag
     header = ["type", "v"] if message else []
     assert list(obj) == [*header, *(r.field for r in rows)], f"{where}: keys and their order"
     if message:
-        assert obj["type"] == name and type(obj["v"]) is int and obj["v"] == 1
+        assert obj["type"] == name
+        assert type(obj["v"]) is int
+        assert obj["v"] == 1
     for row in rows:
         check_documented(obj[row.field], row.wire, getattr(msg, row.field), f"{where}.{row.field}")
 

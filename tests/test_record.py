@@ -181,7 +181,8 @@ async def test_record_writes_raw_and_json_channels(tmp_path: Path) -> None:
     stats, samples = await _record_samples(path)
 
     assert stats.messages == len(samples)
-    assert stats.bad == 1 and stats.bad_reasons == {"not_msgpack": 1}
+    assert stats.bad == 1
+    assert stats.bad_reasons == {"not_msgpack": 1}
     assert stats.keys["damn/t/votes/turn/a"] == 2
     assert stats.types == {
         "TurnVotes": 2,
@@ -202,14 +203,17 @@ async def test_record_writes_raw_and_json_channels(tmp_path: Path) -> None:
     assert set(js) == keys - {"damn/t/votes/turn/evil"}
     for key, ch in raw.items():
         assert ch.topic == key + RAW_SUFFIX
-        assert ch.message_encoding == "msgpack" and ch.schema_id == 0
+        assert ch.message_encoding == "msgpack"
+        assert ch.schema_id == 0
     for key, ch in js.items():
-        assert ch.topic == key and ch.message_encoding == "json"
+        assert ch.topic == key
+        assert ch.message_encoding == "json"
         schema = summary.schemas[ch.schema_id]
         assert schema.name == f"damn.{ch.metadata['damn.type']}"
         assert schema.encoding == "jsonschema"
         doc = json.loads(schema.data)
-        assert doc["type"] == "object" and "$ref" not in schema.data.decode()
+        assert doc["type"] == "object"
+        assert "$ref" not in schema.data.decode()
     votes_schema = json.loads(summary.schemas[js["damn/t/votes/turn/a"].schema_id].data)
     assert votes_schema["properties"]["votes"]["type"] == "array"
     assert votes_schema["properties"]["votes"]["items"] == {"type": "number"}
@@ -240,7 +244,8 @@ async def test_record_writes_raw_and_json_channels(tmp_path: Path) -> None:
         )
     first = json.loads(json_items[0][1].data)
     assert first["votes"] == [-1.0, -0.5, 0.0, 0.5, 1.0]
-    assert first["header"]["source"] == "a" and first["header"]["pose"]["x"] == 1.0
+    assert first["header"]["source"] == "a"
+    assert first["header"]["pose"]["x"] == 1.0
 
     # publish_time is the message's stamp; without one (WeightTable, garbage) the receive time.
     by_key = {c.metadata["damn.key"]: m for c, m in raw_items}
@@ -251,17 +256,21 @@ async def test_record_writes_raw_and_json_channels(tmp_path: Path) -> None:
 
     with path.open("rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
-    assert meta["damn"]["layout"] == LAYOUT and meta["damn"]["keyexpr"] == "damn/t/**"
+    assert meta["damn"]["layout"] == LAYOUT
+    assert meta["damn"]["keyexpr"] == "damn/t/**"
     assert meta["damn.stats"]["messages"] == str(len(samples))
-    assert meta["damn.stats"]["bad"] == "1" and meta["damn.stats"]["dropped"] == "0"
+    assert meta["damn.stats"]["bad"] == "1"
+    assert meta["damn.stats"]["dropped"] == "0"
 
 
 async def test_summarize_counts_keys_types_and_bad(tmp_path: Path) -> None:
     path = tmp_path / "rec.mcap"
     _stats, samples = await _record_samples(path)
     info = summarize(path)
-    assert info["layout"] == LAYOUT and info["keyexpr"] == "damn/t/**"
-    assert info["messages"] == len(samples) and info["bad"] == 1
+    assert info["layout"] == LAYOUT
+    assert info["keyexpr"] == "damn/t/**"
+    assert info["messages"] == len(samples)
+    assert info["bad"] == 1
     assert info["truncated"] is False
     keys = info["keys"]
     assert set(keys) == {k for k, _, _ in samples}
@@ -285,7 +294,8 @@ async def test_export_csv_flattens_numeric_fields(tmp_path: Path) -> None:
     rows = list(csv.DictReader(io.StringIO(out.getvalue())))
     assert [r["type"] for r in rows] == ["TurnVotes", "TurnVotes"]
     assert [float(r["votes[2]"]) for r in rows] == [0.0, 1.0]
-    assert rows[0]["header.pose.x"] == "1.0" and rows[1]["header.seq"] == "3"
+    assert rows[0]["header.pose.x"] == "1.0"
+    assert rows[1]["header.seq"] == "3"
     assert rows[0]["publish_time_ns"] == str(STAMP + 1)
     assert "header.source" not in rows[0]  # strings are not numeric
     assert export_csv(path, "damn/t/votes/turn/evil", tmp_path / "evil.csv") == 0
@@ -316,7 +326,8 @@ async def test_cancelled_recording_is_a_valid_file(tmp_path: Path) -> None:
     with pytest.raises(asyncio.CancelledError):
         await task
     summary, items = _read(path)
-    assert summary is not None and summary.statistics.message_count == 6
+    assert summary is not None
+    assert summary.statistics.message_count == 6
     assert [m.data for _s, c, m in items if c.metadata["damn.role"] == "raw"] == payloads
     assert not net.subs  # the recorder's subscription was closed
     rec_t.close()
@@ -331,7 +342,8 @@ async def test_duration_limit_with_no_traffic(tmp_path: Path) -> None:
     )
     assert stats.messages == 0
     summary, items = _read(path)
-    assert summary is not None and items == []
+    assert summary is not None
+    assert items == []
     assert summarize(path)["messages"] == 0
     t.close()
 
@@ -351,15 +363,18 @@ async def test_truncated_file_is_read_up_to_the_damage(tmp_path: Path) -> None:
     no_summary = tmp_path / "no_summary.mcap"  # killed after writing the data, before the index
     no_summary.write_bytes(data[: chunks[-1].chunk_start_offset + chunks[-1].chunk_length])
     info = summarize(no_summary)
-    assert info["truncated"] is True and info["messages"] == len(sent)
+    assert info["truncated"] is True
+    assert info["messages"] == len(sent)
     got, stats = await _replayed(no_summary, speed=0)
-    assert stats.truncated is True and got == sent
+    assert stats.truncated is True
+    assert got == sent
 
     torn = tmp_path / "torn.mcap"  # killed while writing the last chunk
     torn.write_bytes(data[: chunks[-1].chunk_start_offset + chunks[-1].chunk_length // 2])
     assert summarize(torn)["messages"] == len(sent) - 1
     got, stats = await _replayed(torn, speed=0)
-    assert stats.truncated is True and got == sent[:-1]
+    assert stats.truncated is True
+    assert got == sent[:-1]
 
     not_mcap = tmp_path / "not.mcap"
     not_mcap.write_bytes(b"hello")
@@ -397,7 +412,8 @@ async def test_replay_republishes_same_keys_bytes_and_order(tmp_path: Path) -> N
     _stats, samples = await _record_samples(path)
     got, stats = await _replayed(path, speed=0)
     assert got == [(k, p) for k, p, _ in samples]  # garbage included: a recording is evidence
-    assert stats.messages == len(samples) and stats.passes == 1
+    assert stats.messages == len(samples)
+    assert stats.passes == 1
     assert stats.keys["damn/t/votes/turn/a"] == 2
 
 
@@ -473,7 +489,8 @@ async def test_replay_keeps_relative_timing_divided_by_speed(
     monkeypatch.setattr(damn.record, "asyncio", FakeAsyncio())
     got, stats = await _replayed(path, speed=2.0)
     monkeypatch.undo()
-    assert [p for _, p in got] == payloads and stats.messages == 3
+    assert [p for _, p in got] == payloads
+    assert stats.messages == 3
     # Scheduled at +0.5 s and +1.5 s from the start (gaps of 1 s and 2 s, halved);
     # no real time passes, so the asked delays are those offsets.
     assert asked == [pytest.approx(0.5, abs=0.2), pytest.approx(1.5, abs=0.2)]
@@ -500,7 +517,8 @@ async def test_record_and_replay_a_live_behavior(port: int, tmp_path: Path) -> N
         stats = await asyncio.wait_for(
             record(c.transport, "damn/test/votes/**", path, duration_s=None, max_messages=n), 60
         )
-        assert stats.messages == n and stats.bad == 0
+        assert stats.messages == n
+        assert stats.bad == 0
 
         summary, items = _read(path)
         assert summary is not None
@@ -509,14 +527,17 @@ async def test_record_and_replay_a_live_behavior(port: int, tmp_path: Path) -> N
         assert len(raw) == len(js) == n
         for schema, ch, m in js:
             assert ch.topic == "damn/test/votes/turn/talker"
-            assert schema is not None and schema.name == "damn.TurnVotes"
+            assert schema is not None
+            assert schema.name == "damn.TurnVotes"
             body = json.loads(m.data)
-            assert body["type"] == "TurnVotes" and body["header"]["source"] == "talker"
+            assert body["type"] == "TurnVotes"
+            assert body["header"]["source"] == "talker"
             assert len(body["votes"]) == body["space"]["n"]
         recorded = [m.data for _, m in raw]
         for data in recorded:
             msg = ANY_CODEC.decode(data)
-            assert isinstance(msg, TurnVotes) and msg.header.source == "talker"
+            assert isinstance(msg, TurnVotes)
+            assert msg.header.source == "talker"
         seqs = [ANY_CODEC.decode(d).header.seq for d in recorded]
         assert seqs == sorted(seqs)
         assert summarize(path)["keys"]["damn/test/votes/turn/talker"]["types"] == {"TurnVotes": n}

@@ -68,7 +68,8 @@ def test_footprint_corners_by_hand() -> None:
     m = HeadModel(height=2.0, hfov=math.radians(60), vfov=math.radians(40), range_max=100.0)
     fp = m.footprint(0.0, math.radians(30.0))
     near, far = 2 / math.tan(math.radians(50)), 2 / math.tan(math.radians(10))
-    assert near == pytest.approx(1.678, abs=1e-3) and far == pytest.approx(11.343, abs=1e-3)
+    assert near == pytest.approx(1.678, abs=1e-3)
+    assert far == pytest.approx(11.343, abs=1e-3)
     expected = [(1.678, -1.416), (11.343, -6.249), (11.343, 6.249), (1.678, 1.416)]
     np.testing.assert_allclose(fp, expected, atol=1e-3)
 
@@ -94,7 +95,9 @@ def test_aim_and_ground_point_are_inverse() -> None:
         pan, tilt = m.aim(x, y)
         assert m.ground_point(pan, tilt) == pytest.approx((x, y))
         u, v, front = m.image_coords([x - 0.4], [y + 0.2], pan, tilt)
-        assert front[0] and abs(u[0]) < 1e-9 and abs(v[0]) < 1e-9
+        assert front[0]
+        assert abs(u[0]) < 1e-9
+        assert abs(v[0]) < 1e-9
 
 
 def test_fill_polygon_cells_by_hand() -> None:
@@ -104,7 +107,9 @@ def test_fill_polygon_cells_by_hand() -> None:
     assert mask[1].tolist() == [False, True, True, True, False, False]
     assert mask[2].tolist() == [False, True, True, False, False, False]  # x <= 2.5
     assert mask[3].tolist() == [False, True, False, False, False, False]  # x <= 1.5
-    assert not mask[0].any() and not mask[4].any() and not mask[5].any()
+    assert not mask[0].any()
+    assert not mask[4].any()
+    assert not mask[5].any()
 
 
 # --------------------------------------------------------------------------- scoring
@@ -143,11 +148,13 @@ def test_the_camera_points_at_a_single_region() -> None:
     assert math.degrees(cmd.pan) == pytest.approx(45.0, abs=1.0)
     assert cmd.tilt == pytest.approx(math.atan2(2.0, math.hypot(10, 10)), abs=math.radians(1.0))
     rep = c.decide(NS, ORIGIN).reports[0]
-    assert rep.status == "ok" and [a.kind for a in rep.axes] == ["pan", "tilt"]
+    assert rep.status == "ok"
+    assert [a.kind for a in rep.axes] == ["pan", "tilt"]
     assert rep.decision["target_x"] == pytest.approx(10.0, abs=0.5)
     assert rep.decision["target_y"] == pytest.approx(10.0, abs=0.5)
     line = rep.behaviors[0]
-    assert line.contribution is not None and line.contribution > 0
+    assert line.contribution is not None
+    assert line.contribution > 0
     assert len(unpack_f32(line.votes)) == c.grid.n == len(unpack_f32(rep.weighted))
 
 
@@ -160,7 +167,8 @@ def test_a_negative_region_lowers_every_candidate_that_covers_it() -> None:
         KEY + "goal", vote("goal", [(square(12, 0, 4), 0.5), (square(6, 6), -1.0)]), 0
     )
     with_neg.decide(0, ORIGIN)
-    assert base.last_scores is not None and with_neg.last_scores is not None
+    assert base.last_scores is not None
+    assert with_neg.last_scores is not None
     before, after = base.last_scores[0], with_neg.last_scores[0]
     # Candidates whose image covers the negative region (by the direct test).
     h = base.head
@@ -217,7 +225,8 @@ def test_the_head_keeps_pointing_at_a_region_voted_once_until_it_expires() -> No
         y += v * math.sin(th) * dt
     assert c.arbitrations - arbitrations < 0.5 * int(3.9 / dt)  # most cycles only re-aimed
     after = command(c, round(4.5 * NS), Pose2D(x=x, y=y, theta=th))
-    assert after.pan == pytest.approx(0.0) and after.tilt == pytest.approx(math.radians(20.0))
+    assert after.pan == pytest.approx(0.0)
+    assert after.tilt == pytest.approx(math.radians(20.0))
     rep = c.decide(round(5.0 * NS), Pose2D(x=x, y=y, theta=th)).reports
     assert rep == [] or rep[0].status == "no_valid_votes"
 
@@ -256,7 +265,8 @@ def test_weights_renormalize_over_valid_behaviors() -> None:
     assert later.pan > 0
     (rep,) = c.decide(2 * NS, ORIGIN).reports
     lines = {b.name: b for b in rep.behaviors}
-    assert lines["right"].status == "stale" and lines["right"].contribution is None
+    assert lines["right"].status == "stale"
+    assert lines["right"].contribution is None
     assert lines["left"].contribution == pytest.approx(rep.decision["score"], rel=0.05)
 
 
@@ -291,7 +301,8 @@ def test_bad_regions_are_refused_counted_and_never_move_the_head(
 def test_a_value_out_of_range_is_refused() -> None:
     c = core()
     c.store.ingest([(KEY + "bad", _raw("bad", [0, 0, 5, 0, 5, 5], value=1.5))], 0)
-    assert c.store.refused["range"] == 1 and not c.store.kept
+    assert c.store.refused["range"] == 1
+    assert not c.store.kept
 
 
 def test_config_is_checked() -> None:
@@ -299,7 +310,7 @@ def test_config_is_checked() -> None:
         RegardConfig(pan_min_deg=30, pan_max_deg=10)
     with pytest.raises(ValueError, match="range_min_m"):
         RegardConfig(range_min_m=30, range_max_m=10)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"hfov_deg\s+Input should be a finite number"):
         RegardConfig(hfov_deg=math.nan)
 
 
@@ -335,6 +346,7 @@ def test_figure4_looks_along_the_route_and_away_from_the_obstacles(tmp_path: Pat
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.integration  # runs `damn` as a child process
 def test_figure4_cli_prints_json(tmp_path: Path) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "damn", "figure4", "--json", "--out", str(tmp_path / "f.png")],
@@ -344,4 +356,6 @@ def test_figure4_cli_prints_json(tmp_path: Path) -> None:
         check=True,
     )
     d = json.loads(out.stdout)
-    assert d["candidates"] == 69 * 13 and -10 < d["pan_deg"] < 20 and (tmp_path / "f.png").exists()
+    assert d["candidates"] == 69 * 13
+    assert -10 < d["pan_deg"] < 20
+    assert (tmp_path / "f.png").exists()

@@ -50,9 +50,11 @@ def test_look_at_goal_covers_the_way_to_the_goal_and_the_goal_once_in_range() ->
     (strip_only,) = b.vote(Inputs(state=state())) or []
     poly, value = strip_only
     assert value == 1.0
-    assert inside(poly, 10.0, 10.0) and not inside(poly, 10.0, -10.0)
+    assert inside(poly, 10.0, 10.0)
+    assert not inside(poly, 10.0, -10.0)
     near = b.vote(Inputs(state=state(25.0, 25.0))) or []
-    assert len(near) == 2 and inside(near[0][0], 30.0, 30.0)
+    assert len(near) == 2
+    assert inside(near[0][0], 30.0, 30.0)
 
 
 def test_avoid_known_obstacles_marks_scan_returns_in_the_world() -> None:
@@ -70,14 +72,16 @@ def test_avoid_known_obstacles_marks_scan_returns_in_the_world() -> None:
     regions = b.vote(Inputs(state=state(10.0, 0.0, math.pi / 2), scan=scan)) or []
     assert len(regions) == 1
     poly, value = regions[0]
-    assert value == -1.0 and inside(poly, 10.0, 5.0)
+    assert value == -1.0
+    assert inside(poly, 10.0, 5.0)
 
 
 def test_look_next_to_mapped_votes_the_unseen_border_ahead() -> None:
     b = LookNextToMapped("frontier", cell_m=2.0, max_bearing_deg=60.0, range_max=15.0)
     head = HeadState(stamp_ns=0, pan=0.0, tilt=math.radians(20.0))
     regions = b.vote(Inputs(state=state(), head_state=head)) or []
-    assert regions and b.seen
+    assert regions
+    assert b.seen
     for poly, value in regions:
         cx, cy = poly.mean(axis=0)
         assert value == 0.5
@@ -106,7 +110,9 @@ def test_region_behavior_drops_bad_polygons_and_caps_the_count() -> None:
         header,
         [(good, 0.5), ([(0, 0), (1, 1)], 1.0), ([(0, 0), (1, math.nan), (0, 1)], 1.0), (good, 3.0)],
     )
-    assert len(msg.regions) == 2 and b.regions_dropped == 2 and b.votes_clipped == 1
+    assert len(msg.regions) == 2
+    assert b.regions_dropped == 2
+    assert b.votes_clipped == 1
     assert msg.regions[1].value == 1.0
     msg.check()
     many = b.build(header, [(good, 0.1)] * (MAX_REGIONS + 10))

@@ -5,6 +5,10 @@ and Zenoh would otherwise discover peers on every interface): a rclpy subscriber
 on ``cmd_vel`` printing each Twist as a JSON line, a damn Zenoh router, the vehicle
 bridge with ``driver="ros2", via="rclpy"``, and ``damn pub`` sending DriveCommands.
 The test process itself stays outside and only reads the processes' output files.
+The second integration test swaps the subscriber for a ROS 2 node that takes
+``geometry_msgs/TwistStamped`` (as ros2_control's diff_drive_controller does from
+Jazzy on) and publishes ``nav_msgs/Odometry``, which the bridge republishes as
+VehicleState (``damn echo`` prints them).
 
 Needs the ``ros2-rclpy`` extra (skipped without it) and root (``ip netns``).
 """
@@ -14,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import os
 import secrets
 import signal
@@ -169,28 +174,38 @@ def test_rclpy_missing_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     pub.stop()  # safe after a failed start
 
 
+def test_odometry_through_rclpy_names_nav_msgs(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(ros2, "rclpy_available", lambda: True)
+    monkeypatch.setattr(ros2, "_found", lambda m: m != "nav_msgs")
+    with pytest.raises(ValueError, match="ros-kilted-nav-msgs"):
+        Ros2Driver(via="rclpy", odom_topic="odom")
+    Ros2Driver(via="rclpy")  # commands alone need no nav_msgs
+
+
 @pytest.mark.parametrize(
-    "params",
+    ("params", "match"),
     [
-        {"via": "dds"},
-        {"via": "rclpy", "odom_key": "odom"},
-        {"via": "rclpy", "topic": ""},
-        {"via": "rclpy", "domain_id": 300},
-        {"via": "rclpy", "qos_depth": 0},
+        ({"via": "dds"}, "via must be 'zenoh', 'rmw_zenoh' or 'rclpy', got 'dds'"),
+        ({"via": "rclpy", "message": "Pose"}, "message must be 'Twist' or 'TwistStamped'"),
+        ({"via": "rclpy", "odom_key": "odom"}, "with via='rclpy' give odom_topic"),
+        ({"via": "rclpy", "topic": ""}, "topic must be a ROS 2 topic name, got ''"),
+        ({"via": "rclpy", "domain_id": 300}, r"domain_id must be in \[0, 232\], got 300"),
+        ({"via": "rclpy", "qos_depth": 0}, "qos_depth must be >= 1, got 0"),
     ],
+    ids=["via", "message", "odom_key", "topic", "domain_id", "qos_depth"],
 )
 def test_bad_rclpy_parameters_are_refused(
-    params: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+    params: dict[str, Any], match: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setattr(ros2, "rclpy_available", lambda: True)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=match):
         Ros2Driver(**params)
 
 
 # =========================================================================== integration
 
 
-@pytest.mark.integration
+@pytest.mark.netns  # private_netns: needs root
 async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path) -> None:
     pytest.importorskip("rclpy", reason="needs the ros2-rclpy extra (ros-kilted-rclpy[fastrtps])")
     pytest.importorskip("geometry_msgs", reason="needs the ros2-rclpy extra (geometry_msgs)")
@@ -284,3 +299,171 @@ async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path
         assert code == 0, bridge_log.read_text()[-3000:]
         ns.stop("router")
         ns.stop("sub")
+
+
+STAMPED_NODE = """\
+import json
+import math
+import sys
+
+import rclpy
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+
+
+def main() -> None:
+    rclpy.init()
+    node = rclpy.create_node("base_controller")
+
+    def on_cmd(m: TwistStamped) -> None:
+        t = m.twist
+        print(json.dumps({
+            "lx": t.linear.x, "ly": t.linear.y, "lz": t.linear.z,
+            "ax": t.angular.x, "ay": t.angular.y, "az": t.angular.z,
+            "frame_id": m.header.frame_id,
+            "stamp_ns": m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+        }), flush=True)
+
+    node.create_subscription(TwistStamped, sys.argv[1], on_cmd, 10)
+    pub = node.create_publisher(Odometry, sys.argv[2], 10)
+    ticks = [0]
+
+    def publish_odometry() -> None:
+        ticks[0] += 1
+        m = Odometry()
+        m.header.frame_id = "odom"
+        m.pose.pose.position.x = 0.01 * ticks[0]
+        m.pose.pose.position.y = -2.0
+        m.pose.pose.orientation.z = math.sin(0.25)  # yaw 0.5 rad
+        m.pose.pose.orientation.w = math.cos(0.25)
+        m.twist.twist.linear.x = 0.5
+        m.twist.twist.angular.z = 0.1
+        if ticks[0] % 5 == 0:
+            m.pose.pose.position.x = math.nan  # must be counted and dropped, never published
+        pub.publish(m)
+
+    node.create_timer(0.05, publish_odometry)
+    print(json.dumps({"ready": True}), flush=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+main()
+"""
+
+
+def states(path: Path) -> list[dict[str, Any]]:
+    """VehicleStates printed by ``damn echo`` (one JSON object per line)."""
+    out = []
+    for line in path.read_text(errors="replace").splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            obj = json.loads(line)
+            if isinstance(obj, dict) and obj.get("type") == "VehicleState":
+                out.append(obj)
+    return out
+
+
+@pytest.mark.netns
+async def test_twist_stamped_out_and_odometry_back_through_rclpy(tmp_path: Path) -> None:
+    pytest.importorskip("rclpy", reason="needs the ros2-rclpy extra (ros-kilted-rclpy[fastrtps])")
+    pytest.importorskip("nav_msgs", reason="needs nav_msgs (ros-kilted-nav-msgs)")
+    port = free_port()
+    domain = str(101 + secrets.randbelow(100))
+    base = dict(os.environ)
+    base.update(PYTHONUNBUFFERED="1", ROS_DOMAIN_ID=domain, DAMN_NS=NS, DAMN_LOG="INFO")
+    hub_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port, hub=True).to_env()}
+    peer_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port).to_env()}
+    script = tmp_path / "base_controller.py"
+    script.write_text(STAMPED_NODE)
+
+    with private_netns(tmp_path) as ns:
+        node_log = ns.spawn("node", [str(script), "cmd_vel", "odom"], base)
+        await wait_for(lambda: ready(node_log), timeout=30, what="ROS 2 node ready")
+        ns.spawn("router", ["-m", "damn", "router"], hub_env)
+        echo_log = ns.spawn(
+            "echo", ["-m", "damn", "echo", f"damn/{NS}/state/vehicle", "--raw"], peer_env
+        )
+        params = {
+            "driver": "ros2",
+            "via": "rclpy",
+            "message": "TwistStamped",
+            "frame_id": "base_footprint",
+            "odom_topic": "odom",
+            "domain_id": int(domain),
+            "max_accel": None,
+            "max_curvature_rate": None,
+            "deadline_s": 0.3,
+        }
+        bridge_log = ns.spawn(
+            "bridge",
+            [
+                *("-m", "damn", "run", "bridges.vehicle:VehicleBridge"),
+                *("--name", "bridge", "--params", json.dumps(params)),
+            ],
+            peer_env,
+        )
+
+        def bridge_failed() -> bool:
+            if ns.procs["bridge"].poll() is not None:
+                raise AssertionError(f"bridge exited:\n{bridge_log.read_text()[-3000:]}")
+            return False
+
+        await wait_for(
+            lambda: bridge_failed() or any(is_zero(t) for t in twists(node_log)),
+            timeout=30,
+            what="stop TwistStamped from the idle bridge",
+        )
+        drive = {
+            "type": "DriveCommand",
+            "source": "t",
+            "seq": 1,
+            "stamp_ns": 0,
+            "curvature": 0.2,
+            "speed": 1.0,
+        }
+        ns.spawn(
+            "pub",
+            [
+                *("-m", "damn", "pub", f"damn/{NS}/cmd/drive", json.dumps(drive)),
+                *("--repeat", "40", "--rate", "20"),
+            ],
+            peer_env,
+        )
+        await wait_for(
+            lambda: bridge_failed() or any(is_moving(t) for t in twists(node_log)),
+            timeout=30,
+            what="TwistStamped linear.x 1.0, angular.z 0.2 at the ROS 2 node",
+        )
+        moving = next(t for t in twists(node_log) if is_moving(t))
+        assert (moving["ly"], moving["lz"], moving["ax"], moving["ay"]) == (0, 0, 0, 0)
+        assert moving["frame_id"] == "base_footprint"
+        assert moving["stamp_ns"] > 1_600_000_000 * 10**9  # the bridge's clock, epoch ns
+        stamps = [t["stamp_ns"] for t in twists(node_log)]
+        assert stamps == sorted(stamps)
+        # Odometry back through the rclpy subscription, republished as VehicleState;
+        # the NaN ones are dropped (and logged), never published.
+        await wait_for(
+            lambda: bridge_failed() or len(states(echo_log)) >= 15,
+            timeout=30,
+            what="VehicleStates from the ROS 2 odometry",
+        )
+        got = states(echo_log)
+        assert all(math.isfinite(s["pose"]["x"]) for s in got)
+        last = got[-1]
+        assert last["pose"]["y"] == -2.0
+        assert last["pose"]["theta"] == pytest.approx(0.5)
+        assert last["speed"] == 0.5
+        assert last["curvature"] == pytest.approx(0.2)
+        xs = [s["pose"]["x"] for s in got]
+        assert xs[-1] > xs[0]
+        await wait_for(
+            lambda: "dropped bad Odometry" in bridge_log.read_text(errors="replace"),
+            what="the bridge's warning about the NaN odometry",
+        )
+        code = await asyncio.to_thread(ns.stop, "bridge")
+        assert code == 0, bridge_log.read_text()[-3000:]
+        for label in ("echo", "router", "node"):
+            ns.stop(label)

@@ -4,19 +4,47 @@ arbiters' reports fall behind simulated time, and reports the real-time factor."
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from damn.messages import ArbiterReport, ClockTick, SimStatus
+from damn.messages import (
+    ArbiterReport,
+    ClockTick,
+    DriveCommand,
+    Message,
+    Pose2D,
+    SimStatus,
+    TurnVotes,
+    VoteHeader,
+    pack_f32,
+    space_spec,
+)
+from damn.sim.node import pace
+from damn.spaces import curvature_space
 
 from .harness import Collector, open_cluster
 
 pytestmark = pytest.mark.integration
 
 
-async def test_the_simulator_waits_for_a_slow_arbiter_and_not_for_a_dead_one(
-    port: int, tmp_path: Path
+def _report(seq: int, now: int) -> tuple[str, Message]:
+    return "report/turn", ArbiterReport(
+        arbiter="turn", seq=seq, stamp_ns=now, strategy="fusion", status="ok"
+    )
+
+
+def _command(seq: int, now: int) -> tuple[str, Message]:
+    return "hw/vehicle/cmd", DriveCommand(
+        source="bridge", seq=seq, stamp_ns=now, curvature=0.0, speed=0.0
+    )
+
+
+@pytest.mark.parametrize("sender", [_report, _command], ids=["arbiter", "bridge"])
+async def test_the_simulator_waits_for_a_slow_process_and_not_for_a_dead_one(
+    port: int, tmp_path: Path, sender: Callable[[int, int], tuple[str, Message]]
 ) -> None:
     async with open_cluster(port, tmp_path) as c:
         assert c.bus is not None
@@ -24,17 +52,16 @@ async def test_the_simulator_waits_for_a_slow_arbiter_and_not_for_a_dead_one(
         status = Collector(c.bus, "damn/test/sim/status", SimStatus)
         c.node("damn.sim.node:SimNode", "sim", speedup=10.0, max_lag_s=0.3, max_hold_s=5.0)
         await ticks.wait(lambda t: True, what="the clock")
-        pub = c.bus.publisher("damn/test/report/turn", ArbiterReport)
-        # A slow "arbiter": one report every 0.5 s of wall time, stamped with the
-        # simulated time it has seen. At 10x the world would run 5 s ahead per report.
+        key, first = sender(0, 0)
+        pub = c.bus.publisher(f"damn/test/{key}", type(first))
+        # A slow "arbiter" (or bridge): one message every 0.5 s of wall time, stamped
+        # with the simulated time it has seen. At 10x the world would run 5 s ahead each.
         stamps = []
         for seq in range(1, 7):
             now = ticks.last().stamp_ns
             stamps.append(now)
-            pub.publish(
-                ArbiterReport(arbiter="turn", seq=seq, stamp_ns=now, strategy="fusion", status="ok")
-            )
-            await asyncio.sleep(0.5)
+            pub.publish(sender(seq, now)[1])
+            await asyncio.sleep(0.5)  # the slow sender's own period, not a wait
         ahead = (ticks.last().stamp_ns - stamps[-1]) / 1e9
         assert ahead <= 0.3 + 0.05, ahead  # held within max_lag_s of the newest report
         held = await status.wait(lambda s: s.held_s > 1.0, what="the hold reported")
@@ -44,3 +71,58 @@ async def test_the_simulator_waits_for_a_slow_arbiter_and_not_for_a_dead_one(
         await ticks.wait(lambda t: t.stamp_ns - last > 3e9, timeout=30, what="the world goes on")
         ticks.close()
         status.close()
+
+
+async def test_the_simulator_waits_for_a_behavior_that_falls_behind(
+    port: int, tmp_path: Path
+) -> None:
+    """One behavior, starved of CPU, votes late (the arbiters keep up). The simulator
+    holds until its newest vote is within ``max_lag_s`` plus its own period, and once it
+    stops voting, goes on after ``max_hold_s``."""
+    async with open_cluster(port, tmp_path) as c:
+        assert c.bus is not None
+        ticks = Collector(c.bus, "damn/test/clock", ClockTick)
+        c.node("damn.sim.node:SimNode", "sim", speedup=10.0, max_lag_s=0.3, max_hold_s=3.0)
+        await ticks.wait(lambda t: True, what="the clock")
+        pub = c.bus.publisher("damn/test/votes/turn/slow", TurnVotes)
+        space = curvature_space(5, 0.5)
+        stamps: list[int] = []
+
+        def vote(stamp_ns: int) -> None:
+            stamps.append(stamp_ns)
+            header = VoteHeader(
+                source="slow", seq=len(stamps), stamp_ns=stamp_ns, pose=Pose2D(x=0, y=0, theta=0)
+            )
+            pub.publish(
+                TurnVotes(header=header, space=space_spec(space), votes=pack_f32(np.zeros(5)))
+            )
+
+        # Two votes 0.1 s (simulated) apart: its period is known.
+        vote(ticks.last().stamp_ns)
+        await ticks.wait(lambda t: t.stamp_ns >= stamps[-1] + 100_000_000, what="0.1 s on")
+        vote(stamps[-1] + 100_000_000)
+        # Then one vote every 0.5 s of wall time (at 10x the world would run 5 s ahead).
+        for _ in range(5):
+            await asyncio.sleep(0.5)  # the slow behavior's own pace, not a wait
+            vote(max(stamps[-1] + 100_000_000, ticks.last().stamp_ns))
+        await asyncio.sleep(0.5)
+        ahead = (ticks.last().stamp_ns - stamps[-1]) / 1e9
+        assert ahead <= 0.3 + 0.1 + 0.05, ahead  # max_lag_s + its period (+ a step or two)
+        # It stops voting: after max_hold_s the world goes on without it.
+        last = ticks.last().stamp_ns
+        await ticks.wait(lambda t: t.stamp_ns - last > 3e9, timeout=30, what="going on")
+        ticks.close()
+
+
+def test_pacing_drops_the_simulators_own_lateness_instead_of_bursting() -> None:
+    step = 0.02 / 10  # 20 ms steps at 10x
+    # On time: wait for the step.
+    assert pace(100.0, 50 * step, 100.0 + 49 * step, 2 * step) == pytest.approx((100.0, step))
+    # Slightly late (within two steps): catch up, start unchanged.
+    start, delay = pace(100.0, 50 * step, 100.0 + 51 * step, 2 * step)
+    assert start == 100.0
+    assert delay == pytest.approx(-step)
+    # Descheduled for 0.5 s: the schedule moves on, at most two steps to catch up.
+    start, delay = pace(100.0, 50 * step, 100.0 + 50 * step + 0.5, 2 * step)
+    assert delay == pytest.approx(-2 * step)
+    assert start == pytest.approx(100.0 + 0.5 - 2 * step)

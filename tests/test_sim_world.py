@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from damn.scenarios import list_scenarios, scenario_path
 from damn.sim import (
+    HARD_KINDS,
     SCENARIO_KINDS,
     CircleObstacle,
     ObstacleMap,
@@ -177,15 +178,52 @@ def test_load_scenario_name_defaults_to_stem(tmp_path: Path) -> None:
     assert sc.sensor.fov == pytest.approx(math.pi)
 
 
+def test_a_scenario_extends_another(tmp_path: Path) -> None:
+    base = tmp_path / "base.toml"
+    base.write_text(
+        "bounds = [0, 0, 10, 10]\ngoal = [9, 9]\n[start]\nx = 1\ny = 1\ntheta = 0.5\n"
+        "[vehicle]\nmax_speed = 1.0\nradius = 0.3\n"
+        "[[circles]]\nx = 5\ny = 5\nradius = 0.5\n"
+    )
+    child = tmp_path / "sub" / "child.toml"
+    child.parent.mkdir()
+    child.write_text(
+        'extends = "../base.toml"\n[start]\nx = 2\n[vehicle]\nmax_speed = 2.0\n'
+        "[[circles]]\nx = 3\ny = 3\nradius = 0.4\n"
+    )
+    sc = load_scenario(child)
+    assert sc.name == "child"
+    assert sc.goal == (9.0, 9.0)
+    assert (sc.start.x, sc.start.y, sc.start.theta) == (2.0, 1.0, 0.5)  # a table: key by key
+    assert (sc.vehicle.max_speed, sc.vehicle.radius) == (2.0, 0.3)
+    assert [(c.x, c.y) for c in sc.circles] == [(3.0, 3.0)]  # an array: replaced
+    loop = tmp_path / "loop.toml"
+    loop.write_text('extends = "loop.toml"\n')
+    with pytest.raises(ScenarioError, match="extends itself"):
+        load_scenario(loop)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extends = "base.toml"\n[start]\nx = "far"\n')
+    with pytest.raises(ScenarioError, match=r"(?s)bad\.toml.*start\.x"):
+        load_scenario(bad)
+
+
+def test_south_branch_is_the_default_started_late() -> None:
+    default, south = load_scenario("default"), load_scenario("south_branch")
+    assert south.circles == default.circles
+    assert south.polygons == default.polygons
+    assert south.goal == default.goal
+    assert south.start.x > 25.0 > default.start.x
+
+
 # ----------------------------------------------------------------------------- bundled
 
 
 def test_bundled_scenarios_listed() -> None:
-    assert REQUIRED_SCENARIOS <= set(list_scenarios())
+    assert set(list_scenarios()) >= REQUIRED_SCENARIOS
     assert scenario_path("default") == scenario_path("default.toml")
     with pytest.raises(FileNotFoundError, match="available"):
         scenario_path("no_such_scenario")
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"invalid scenario name '\.\./etc/passwd'"):
         scenario_path("../etc/passwd")
 
 
@@ -284,7 +322,10 @@ def test_commands_are_clipped_to_limits() -> None:
     world = World(open_field(vehicle=vp))
     drive(world, 3.0, -5.0, -2.0)
     assert world.state.curvature == pytest.approx(-vp.max_curvature, abs=1e-6)
-    assert world.state.speed == 0.0  # no reverse by default
+    assert world.state.speed == pytest.approx(-vp.max_reverse_speed, abs=1e-4)
+    world = World(open_field(vehicle=VehicleParams(max_reverse_speed=0.0)))
+    drive(world, 3.0, 0.0, -2.0)
+    assert world.state.speed == 0.0  # a vehicle that cannot reverse
     rev = VehicleParams(max_reverse_speed=0.5)
     world = World(open_field(vehicle=rev))
     drive(world, 5.0, 0.0, -2.0)
@@ -329,9 +370,9 @@ def test_large_dt_uses_substeps() -> None:
 
 def test_step_rejects_bad_input() -> None:
     world = World(open_field())
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"dt must be >= 0 s, got -0\.1"):
         world.step(-0.1, 0.0, 1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"non-finite step input: dt=0\.1, curvature=nan"):
         world.step(0.1, math.nan, 1.0)
     assert world.step(0.0, 0.0, 1.0) == world.state
 
@@ -540,7 +581,8 @@ def test_goal_and_road_queries() -> None:
     assert off[1] == pytest.approx(0.0)
     left = world.road_offset(5.0, 1.0)
     right = world.road_offset(5.0, -1.0)
-    assert left is not None and right is not None
+    assert left is not None
+    assert right is not None
     assert left[0] == pytest.approx(1.0)
     assert right[0] == pytest.approx(-1.0)
     assert sc.road is not None
@@ -558,7 +600,8 @@ def test_goal_reached_latches() -> None:
     world = World(sc)
     drive(world, 10.0, 0.0, 1.0)
     assert world.goal_reached
-    assert world.goal_time is not None and 0.0 < world.goal_time < 10.0
+    assert world.goal_time is not None
+    assert 0.0 < world.goal_time < 10.0
     assert world.distance_to_goal() > sc.goal_tolerance  # drove past; still latched
     assert world.done
     m = world.metrics()
@@ -586,7 +629,8 @@ def test_render_writes_png(tmp_path: Path) -> None:
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     assert data[12:16] == b"IHDR"
     width, height = struct.unpack(">II", data[16:24])
-    assert width > 300 and height > 100
+    assert width > 300
+    assert height > 100
 
 
 def test_render_rejects_bad_shape(tmp_path: Path) -> None:
@@ -597,7 +641,7 @@ def test_render_rejects_bad_shape(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- generation
 
 
-@pytest.mark.parametrize("kind", SCENARIO_KINDS)
+@pytest.mark.parametrize("kind", SCENARIO_KINDS + HARD_KINDS)
 def test_generate_scenario_deterministic_and_free(kind: str) -> None:
     assert generate_scenario(kind, 3) == generate_scenario(kind, 3)
     assert generate_scenario(kind, 3) != generate_scenario(kind, 4)
@@ -608,6 +652,30 @@ def test_generate_scenario_deterministic_and_free(kind: str) -> None:
         assert free_path_exists(sc)
         world = World(sc)
         assert world.collisions == 0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_dead_end_is_narrower_than_a_u_turn_and_the_goal_behind(seed: int) -> None:
+    sc = generate_scenario("dead_end", seed)
+    vp = sc.vehicle
+    ys = [y for p in sc.polygons[1:] for _, y in p.points]
+    inner = min(y for y in ys if y > 0) - max(y for y in ys if y < 0)
+    assert inner < 2.0 * (1.0 / vp.max_curvature + vp.radius)  # no U-turn inside
+    assert sc.goal[0] < sc.start.x - 5.0
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_tight_gap_is_nearer_than_an_s_turn_allows(seed: int) -> None:
+    sc = generate_scenario("tight_gap", seed)
+    wall_x = min(x for p in sc.polygons for x, _ in p.points)
+    lower, upper = sorted(sc.polygons, key=lambda p: min(y for _, y in p.points))
+    gap_y = 0.5 * (max(y for _, y in lower.points) + min(y for _, y in upper.points))
+    r = 1.0 / sc.vehicle.max_curvature
+    # An S of two arcs of radius r shifting sideways by h needs 2 sqrt(r^2 - (r - h/2)^2)
+    # ahead (h < 2r), or more; the wall is nearer than that, less the vehicle's radius.
+    h = abs(gap_y - sc.start.y)
+    need = 2.0 * math.sqrt(r * r - (r - h / 2) ** 2) if h < 2 * r else 2.0 * r
+    assert wall_x - sc.start.x - sc.vehicle.radius < need
 
 
 def test_generate_scenario_unknown_kind() -> None:
@@ -688,7 +756,8 @@ def test_default_scenario_is_drivable_by_reactive_controller() -> None:
     assert world.goal_reached
     assert world.collisions == 0
     assert world.min_clearance > 0.0
-    assert world.goal_time is not None and world.goal_time < sc.time_limit
+    assert world.goal_time is not None
+    assert world.goal_time < sc.time_limit
 
 
 def test_average_trap_cleared_by_committing_to_one_side() -> None:

@@ -35,12 +35,14 @@ def test_curvature_space_defaults() -> None:
     space = curvature_space()
     assert space.kind == "curvature"
     assert space.n == 51
-    assert space.lo == -0.125 and space.hi == 0.125
+    assert space.lo == -0.125
+    assert space.hi == 0.125
     assert space.step == pytest.approx(0.005, abs=1e-15)
     vals = space.values
     assert vals.dtype == np.float64
     assert vals.shape == (51,)
-    assert vals[0] == -0.125 and vals[-1] == 0.125
+    assert vals[0] == -0.125
+    assert vals[-1] == 0.125
     assert vals[25] == pytest.approx(0.0, abs=1e-15)
     assert np.all(np.diff(vals) > 0)
 
@@ -85,13 +87,13 @@ def test_command_space_validation(kind: str, lo: float, hi: float, n: int, match
 
 
 def test_factory_validation() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"max_curvature must be positive and finite, got 0\.0"):
         curvature_space(max_curvature=0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"max_curvature must be positive and finite, got -0\.1"):
         curvature_space(max_curvature=-0.1)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"lo must be smaller than hi, got lo=1\.0, hi=0\.0"):
         speed_space(max_speed=0.0, min_speed=1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="a command space needs at least 2 options, got n=1"):
         speed_space(n=1)
 
 
@@ -109,9 +111,9 @@ def test_index_value_round_trip() -> None:
     assert space.nearest_index(0.0374) == 32
     assert space.nearest_index(0.0376) == 33
     assert space.nearest_index(1.0) == 50
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="cannot index a NaN command value"):
         space.index_of(math.nan)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="cannot evaluate a NaN option index"):
         space.value_at(math.nan)
 
 
@@ -151,14 +153,15 @@ def test_bump_shape() -> None:
     assert votes.shape == (51,)
     assert int(np.argmax(votes)) == 33
     assert votes[33] == pytest.approx(1.0)
-    assert np.all(votes >= -1.0) and np.all(votes <= 1.0)
+    assert np.all(votes >= -1.0)
+    assert np.all(votes <= 1.0)
     # one width away the vote is 2*exp(-1/2) - 1
     k = space.nearest_index(0.04 - 0.055)
     expected = 2 * math.exp(-((space.values[k] - 0.04) ** 2) / (2 * 0.055**2)) - 1
     assert votes[k] == pytest.approx(expected)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"width must be positive and finite, got 0\.0"):
         bump(space, 0.0, 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="desired must be finite, got nan"):
         bump(space, math.nan, 0.1)
 
 
@@ -166,7 +169,8 @@ def test_bump_shape() -> None:
 @given(desired=st.floats(-1.0, 1.0), width=st.floats(1e-4, 10.0))
 def test_bump_range(desired: float, width: float) -> None:
     votes = bump(curvature_space(), desired, width)
-    assert np.all(votes >= -1.0) and np.all(votes <= 1.0)
+    assert np.all(votes >= -1.0)
+    assert np.all(votes <= 1.0)
 
 
 def test_clip_votes() -> None:
@@ -183,11 +187,15 @@ def test_clearance_votes() -> None:
     np.testing.assert_allclose(out, [-1.0, -1.0, 0.0, 1.0, 1.0, 1.0, 1.0, -1.0])
     mid = clearance_votes([1.5], stop_distance=1.0, safe_distance=3.0)
     assert mid[0] == pytest.approx(-0.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError, match=r"stop_distance \(3\.0 m\) must be smaller than safe_distance \(3\.0 m\)"
+    ):
         clearance_votes(d, stop_distance=3.0, safe_distance=3.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"stop_distance must be >= 0 m, got -1\.0"):
         clearance_votes(d, stop_distance=-1.0, safe_distance=3.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(
+        ValueError, match=r"stop_distance and safe_distance must be finite, got 0\.0, inf"
+    ):
         clearance_votes(d, stop_distance=0.0, safe_distance=math.inf)
 
 
@@ -211,7 +219,8 @@ def test_obstacle_dead_ahead_blocks_straight_but_not_hard_turns() -> None:
     # hard turns (radius 2 m) never get near (5, 0)
     assert d[0] == 20.0
     assert d[-1] == 20.0
-    assert np.all(d <= 20.0) and np.all(d >= 0.0)
+    assert np.all(d <= 20.0)
+    assert np.all(d >= 0.0)
 
 
 def test_positive_curvature_turns_left() -> None:
@@ -251,15 +260,15 @@ def test_arc_collision_edge_cases() -> None:
     assert arc_collision_distances(0.0, [[3.0, 0.0]], vehicle_radius=1.0, max_distance=9.0)[
         0
     ] == pytest.approx(2.0, abs=0.05)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"obstacles_xy must have shape \(N, 2\), got \(1, 3\)"):
         arc_collision_distances(ks, [[1.0, 2.0, 3.0]], vehicle_radius=0.5, max_distance=7.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"vehicle_radius must be positive and finite, got 0\.0"):
         arc_collision_distances(ks, [[1.0, 2.0]], vehicle_radius=0.0, max_distance=7.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"max_distance must be positive and finite, got -1\.0"):
         arc_collision_distances(ks, [[1.0, 2.0]], vehicle_radius=0.5, max_distance=-1.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="step must be positive and finite, got 0"):
         arc_collision_distances(ks, [[1.0, 2.0]], vehicle_radius=0.5, max_distance=5, step=0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="curvatures must be finite"):
         arc_collision_distances([np.nan], [[1.0, 2.0]], vehicle_radius=0.5, max_distance=5)
 
 
@@ -295,12 +304,12 @@ def test_points_to_vehicle_frame() -> None:
     # a point at (0, 2) is 1 m to its left.
     out = points_to_vehicle_frame([[1.0, 5.0], [0.0, 2.0]], 1.0, 2.0, math.pi / 2)
     np.testing.assert_allclose(out, [[3.0, 0.0], [0.0, 1.0]], atol=1e-12)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"points_xy must have shape \(N, 2\), got \(2,\)"):
         points_to_vehicle_frame([1.0, 2.0], 0.0, 0.0, 0.0)
     # And back: 3 m ahead and 1 m left of that vehicle, in the world.
     back = points_to_world_frame([[3.0, 0.0], [0.0, 1.0]], 1.0, 2.0, math.pi / 2)
     np.testing.assert_allclose(back, [[1.0, 5.0], [0.0, 2.0]], atol=1e-12)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"points_xy must have shape \(N, 2\), got \(2,\)"):
         points_to_world_frame([1.0, 2.0], 0.0, 0.0, 0.0)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import AsyncIterator
@@ -15,7 +16,7 @@ import pytest
 from damn.messages import ArbiterReport, Pose2D, VehicleState, encode
 
 from .conftest import wait_for
-from .harness import Collector, Up, damn_up, statuses
+from .harness import Collector, Up, damn_up, processes_with, statuses
 
 pytestmark = pytest.mark.integration
 
@@ -84,17 +85,20 @@ async def test_up_ps_down_leaves_nothing_running(up: Up) -> None:
     reports = Collector(up.bus, "damn/sup/report/turn", ArbiterReport)
     await reports.wait(lambda r: statuses(r) == {"b1": "valid", "b2": "valid"}, what="both valid")
     rows = await asyncio.to_thread(up.ps)
-    assert set(rows) == {"turn", "b1", "b2"}
-    assert {r["role"] for r in rows.values()} == {"arbiter", "behavior"}
+    assert set(rows) == {"router", "turn", "b1", "b2"}  # the host's Zenoh router too
+    assert {r["role"] for r in rows.values()} == {"router", "arbiter", "behavior"}
     pids = [int(str(r["pid"])) for r in rows.values()]
     assert all(alive(p) for p in pids)
-    assert rows["b1"]["state"] == "running" and rows["b1"]["restarts"] == 0
+    assert rows["b1"]["state"] == "running"
+    assert rows["b1"]["restarts"] == 0
     assert isinstance(rows["b1"]["last_vote_age_s"], float)  # as the arbiter sees it
     r = await asyncio.to_thread(up.damn, "logs", "turn")
-    assert r.returncode == 0 and "damn" in r.stdout
+    assert r.returncode == 0
+    assert "damn" in r.stdout
     # `damn up` shows a live status table as it runs.
     up_log = up.log_path.read_text()
-    assert "RESTARTS" in up_log and "VOTE AGE" in up_log
+    assert "RESTARTS" in up_log
+    assert "VOTE AGE" in up_log
     r = await asyncio.to_thread(up.damn, "down")
     assert r.returncode == 0, r.stderr
     assert await asyncio.to_thread(up.proc.wait, 30) == 0
@@ -116,7 +120,8 @@ async def test_swap_keeps_a_command_every_cycle_and_failed_swap_keeps_old(up: Up
     r = await asyncio.to_thread(up.damn, "swap", "b1", "--params", params)
     assert r.returncode == 0, r.stderr
     new_pid = (await asyncio.to_thread(up.ps))["b1"]["pid"]
-    assert new_pid != old_pid and not alive(int(str(old_pid)))
+    assert new_pid != old_pid
+    assert not alive(int(str(old_pid)))
     rep = await reports.wait(
         lambda r: r.command is not None and r.command < 0, what="new b1 counts"
     )
@@ -126,9 +131,11 @@ async def test_swap_keeps_a_command_every_cycle_and_failed_swap_keeps_old(up: Up
     # A replacement that never comes up: the old one stays and the command says why.
     r = await asyncio.to_thread(up.damn, "swap", "b1", "--entry", "crash.py:BadBehavior")
     assert r.returncode == 1
-    assert "failed" in r.stderr and "old one keeps running" in r.stderr
+    assert "failed" in r.stderr
+    assert "old one keeps running" in r.stderr
     rows = await asyncio.to_thread(up.ps)
-    assert rows["b1"]["pid"] == new_pid and alive(int(str(new_pid)))
+    assert rows["b1"]["pid"] == new_pid
+    assert alive(int(str(new_pid)))
     seq = reports.last().seq
     rep = await reports.wait(lambda r: r.seq > seq + 2, what="reports go on")
     assert statuses(rep)["b1"] == "valid"
@@ -152,19 +159,21 @@ async def test_commands_find_the_local_deployment_without_ns_or_connect(up: Up) 
 
     r = await asyncio.to_thread(plain, "ps", "--json")
     assert r.returncode == 0, r.stderr
-    assert {row["name"] for row in json.loads(r.stdout)} == {"turn", "b1", "b2"}
+    assert {row["name"] for row in json.loads(r.stdout)} == {"router", "turn", "b1", "b2"}
     r = await asyncio.to_thread(plain, "nodes", "--json")
     assert r.returncode == 0, r.stderr
     assert {"turn", "b1", "b2"} <= {row["name"] for row in json.loads(r.stdout)}, r.stdout
     r = await asyncio.to_thread(plain, "echo", "damn/sup/report/turn", "--count", "1")
-    assert r.returncode == 0 and '"ArbiterReport"' in r.stdout, (r.stdout, r.stderr)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert '"ArbiterReport"' in r.stdout, (r.stdout, r.stderr)
 
 
 async def test_doctor_asks_every_host_for_its_clock(up: Up, tmp_path: Path) -> None:
     r = await asyncio.to_thread(up.damn, "doctor", str(tmp_path / "deployments" / "sup.toml"))
     assert r.returncode == 0, (r.stdout, r.stderr)
     line = next(x for x in r.stdout.splitlines() if "host localhost" in x)
-    assert line.startswith("  ok") and "supervisor answers" in line, r.stdout
+    assert line.startswith("  ok"), r.stdout
+    assert "supervisor answers" in line, r.stdout
     offset = float(line.split("clock offset ")[1].split(" s")[0])
     assert abs(offset) < 0.1  # one machine: the same clock, up to the round trip
 
@@ -197,6 +206,25 @@ async def test_a_wrong_type_on_a_key_shows_in_ps(up: Up) -> None:
     reports.close()
 
 
+async def test_a_second_signal_does_not_cut_the_shutdown_short(up: Up, tmp_path: Path) -> None:
+    """Ctrl-C twice (or `timeout`, which signals the process and its group): the second
+    signal arrives while `damn up` stops its processes; everything still stops."""
+    run_dir = str(tmp_path / "run")
+    r = await asyncio.to_thread(up.damn, "ps", "--json")
+    rows = {row["name"]: row for row in json.loads(r.stdout)}
+    b1, router = int(rows["b1"]["pid"]), int(rows["router"]["pid"])
+    os.kill(up.proc.pid, signal.SIGINT)
+    # The router stops last: with b1 gone and the router alive, the shutdown is under way.
+    await wait_for(lambda: not alive(b1), 30, "b1 to be stopped")
+    assert alive(router)
+    os.kill(up.proc.pid, signal.SIGINT)
+    assert await asyncio.to_thread(up.proc.wait, 60) == 0
+    assert "stopping already" in up.log_path.read_text()
+    assert "all processes stopped" in up.log_path.read_text()
+    await wait_for(lambda: not processes_with(run_dir), 30, "every process to end")
+    assert not alive(router)
+
+
 async def test_crashing_process_is_restarted_by_policy(tmp_path: Path) -> None:
     from damn.deploy import load_deployment
     from damn.deploy.supervisor import Supervisor
@@ -211,11 +239,11 @@ async def test_crashing_process_is_restarted_by_policy(tmp_path: Path) -> None:
     await sup.start()
     try:
         child = sup.children["crash"]
-        loop = asyncio.get_running_loop()
-        end = loop.time() + 60
-        while child.state != "failed" and loop.time() < end:
-            await asyncio.sleep(0.05)
-        assert child.state == "failed" and child.restarts == 2
+        await wait_for(
+            lambda: child.state == "failed", timeout=60, what="the crash loop to give up"
+        )
+        assert child.state == "failed"
+        assert child.restarts == 2
         assert child.exit_code == 1
         assert "boom (on purpose)" in (tmp_path / "logs" / "crash.log").read_text()
         assert sup.children["b1"].state == "running"  # the others are unaffected
@@ -299,15 +327,17 @@ async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path)
         # A broken save leaves the running version in place.
         second_pid = sup.children["steer"].pid
         (src_dir / "steer.py").write_text("this is not python(\n")
-        loop = asyncio.get_running_loop()
-        end = loop.time() + 30
-        while loop.time() < end and not any("SyntaxError" in e for e in sup.events):
-            await asyncio.sleep(0.1)
+        await wait_for(
+            lambda: any("SyntaxError" in e for e in sup.events),
+            timeout=30,
+            what="the broken save's SyntaxError",
+        )
         assert any("SyntaxError" in e for e in sup.events), sup.events
         assert sup.children["steer"].pid == second_pid
         seq = reports.last().seq
         rep = await reports.wait(lambda r: r.seq > seq + 3, what="reports go on")
-        assert rep.command is not None and abs(rep.command + 0.05) < 2e-3
+        assert rep.command is not None
+        assert abs(rep.command + 0.05) < 2e-3
         reports.close()
     finally:
         watcher.cancel()
@@ -330,7 +360,8 @@ async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
         (proc,) = sup._inflight
         swap.cancel()
         await asyncio.gather(swap, return_exceptions=True)
-        assert proc.returncode is not None and not sup._inflight
+        assert proc.returncode is not None
+        assert not sup._inflight
         assert not alive(proc.pid)
         assert sup.children["b1"].state == "running"  # the original stays
     finally:

@@ -21,6 +21,7 @@ import pytest
 
 from damn.messages import ArbiterReport, DriveCommand, NodeStatus
 
+from .conftest import wait_for
 from .harness import Collector, Up, damn_up, processes_with, statuses
 
 pytestmark = pytest.mark.integration
@@ -77,28 +78,38 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Up, tmp_path: 
     mark = reports.last().seq
     code, r, err = await swap(demo, "avoid", "--params", '{"safe_distance": 4}')
     assert code == 0, err
-    assert r["params"]["safe_distance"] == 4 and r["params"]["max_curvature"] == 0.5
-    assert r["cycles"] > 0 and r["handover_cycle"] is not None
-    assert r["cycles_without_command"] == 0 and r["cycles_without_behavior"] == 0, r
+    assert r["params"]["safe_distance"] == 4
+    assert r["params"]["max_curvature"] == 0.5
+    assert r["cycles"] > 0
+    assert r["handover_cycle"] is not None
+    assert r["cycles_without_command"] == 0, r
+    assert r["cycles_without_behavior"] == 0, r
     seen = window(reports, mark, reports.last().seq)
-    assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
+    bad = [(r.seq, r.status, statuses(r).get("avoid")) for r in seen]
+    assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen), [
+        b for b in bad if b[1:] != ("ok", "valid")
+    ]
 
     # 2. Parameters that replace all of them: the new avoid votes over the default space
     #    (+-0.125 1/m), not the arbiter's (+-0.5). It never counts; the old one does throughout.
     mark = reports.last().seq
     code, _, err = await swap(
-        demo, "avoid", "--params", '{"safe_distance": 4}', "--replace-params", "--timeout", "4"
-    )
-    assert code == 1 and "old one keeps running" in err and "=space" in err, err
+        demo, "avoid", "--params", '{"safe_distance": 4}', "--replace-params", "--timeout", "10"
+    )  # the window includes the new process's start-up: 4 s under load was not enough
+    assert code == 1, err
+    assert "old one keeps running" in err, err
+    assert "=space" in err, err
     seen = window(reports, mark, reports.last().seq)
-    assert seen and all(statuses(r).get("avoid") == "valid" for r in seen)
+    assert seen
+    assert all(statuses(r).get("avoid") == "valid" for r in seen)
     assert any(c.name == "avoid" and c.status == "space" for r in seen for c in r.candidates)
     assert all(r.status == "ok" for r in seen)
 
     # 3. A parameter the behavior refuses: the replacement exits, the old one stays.
     mark = reports.last().seq
     code, _, err = await swap(demo, "avoid", "--params", '{"stop_distance": -1}')
-    assert code == 1 and "exited" in err, err
+    assert code == 1, err
+    assert "exited" in err, err
     seen = window(reports, mark, reports.last().seq)
     assert all(r.status == "ok" and statuses(r).get("avoid") == "valid" for r in seen)
 
@@ -117,7 +128,7 @@ async def test_swaps_during_a_mission_never_leave_avoid_out(demo: Up, tmp_path: 
     avoid_pids = [
         p
         for p in processes_with(str(tmp_path / "run"))
-        if b"--name\x00avoid\x00" in Path(f"/proc/{p}/cmdline").read_bytes()
+        if b"--name\x00avoid\x00" in Path(f"/proc/{p}/cmdline").read_bytes()  # noqa: ASYNC240  /proc is in memory: a read of a few bytes
     ]
     assert avoid_pids == [rows["avoid"]["pid"]], (avoid_pids, rows["avoid"])
     assert rows["avoid"]["pid"] not in [row["pid"] for row in old_pid]
@@ -132,10 +143,13 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Up, tmp_path: Path)
     mark = len(hw.messages)
     code, r, err = await swap(demo, "arbiter", "--params", '{"rate_hz": 20}')
     assert code == 0, err
-    assert r["bridges_following"] == 1 and r["watchdog_stops"] == 0, r
-    assert r["params"]["rate_hz"] == 20 and r["params"]["kind"] == "drive"
+    assert r["bridges_following"] == 1, r
+    assert r["watchdog_stops"] == 0, r
+    assert r["params"]["rate_hz"] == 20
+    assert r["params"]["kind"] == "drive"
     sent = hw.messages[mark:]
-    assert len(sent) > 10 and all(c.speed > 0 for c in sent), [c.speed for c in sent]
+    assert len(sent) > 10, [c.speed for c in sent]
+    assert all(c.speed > 0 for c in sent), [c.speed for c in sent]
     bridges = {st.name: st for st in await demo.bus.query("damn/demo/node/bridge/*", NodeStatus)}
     assert set(bridges) == {"bridge", "head_bridge"}  # the vehicle's and the camera head's
     assert bridges["bridge"].info["following_instance"].endswith(f":{r['pid']}")
@@ -149,13 +163,17 @@ async def test_a_bridge_swap_keeps_commanding_the_actuator(demo: Up, tmp_path: P
     mark = len(hw.messages)
     code, r, err = await swap(demo, "bridge", "--params", '{"max_speed": 1.4}')
     assert code == 0, err
-    assert r["mode"] == "driving" and r["watchdog_stops"] == 0, r
-    assert r["params"]["max_speed"] == 1.4 and r["params"]["driver"] == "sim"
-    await asyncio.sleep(0.5)
+    assert r["mode"] == "driving", r
+    assert r["watchdog_stops"] == 0, r
+    assert r["params"]["max_speed"] == 1.4
+    assert r["params"]["driver"] == "sim"
+    done = len(hw.messages)  # five more commands: the new bridge's, after the swap is done
+    await wait_for(lambda: len(hw.messages) >= max(done + 5, mark + 11), what="more commands")
     sent = hw.messages[mark:]
     speeds = [c.speed for c in sent]
     # Every cycle a command, none a stop: the new bridge started from the measured motion.
-    assert len(sent) > 10 and min(speeds) > 0.5
+    assert len(sent) > 10
+    assert min(speeds) > 0.5
     stamps = [c.stamp_ns for c in sent]
     assert max(b - a for a, b in itertools.pairwise(stamps)) < 0.2e9
     assert max(speeds[-5:]) <= 1.4 + 1e-9  # the new limit is the one in force

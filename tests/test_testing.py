@@ -70,7 +70,9 @@ async def test_a_watchdog_stop_on_the_autojump_clock() -> None:
     assert moving, "the command was never sent"
     last_move = max(m.stamp_ns for m in moving)
     after = [m for m in sent if m.stamp_ns > last_move]
-    assert after and all(m.speed == 0.0 for m in after)  # stopped, and kept stopped
+    # stopped, and kept stopped
+    assert after
+    assert all(m.speed == 0.0 for m in after)
     assert (last_move - moving[0].stamp_ns) / NS <= 0.5 + 0.05 + 1e-9
     assert bridge.counters.stops_by_watchdog == 1
     task.cancel()
@@ -96,14 +98,17 @@ async def test_lockstep_runs_real_nodes_deterministically() -> None:
                 ls.clock.advance(0.01)
             await wait_all_idle()
             reps = [r for _, r in reports.drain()]
-            assert len(reps) == 10 and [r.seq for r in reps] == list(range(1, 11))
+            assert len(reps) == 10
+            assert [r.seq for r in reps] == list(range(1, 11))
             # The first cycle already sees both votes: they ran before it in the same instant.
-            assert reps[0].status == "ok" and {x.name for x in reps[0].behaviors} == {"a", "b"}
+            assert reps[0].status == "ok"
+            assert {x.name for x in reps[0].behaviors} == {"a", "b"}
             assert reps[-1].command == pytest.approx(0.0330, abs=5e-5)  # Figure 3
             return [(c.stamp_ns, c.curvature) for _, c in cmds.drain()]
 
     first, second = await once(), await once()
-    assert first == second and len(first) == 10
+    assert first == second
+    assert len(first) == 10
 
 
 class Fragile(Node):

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 
-from damn.transport import MemoryTransport, Transport, TransportClosed
+from damn.transport import Delivery, MemoryTransport, Transport, TransportClosed
 
 from .conftest import wait_for
 
@@ -23,12 +24,17 @@ async def settle(t: Transport, key: str) -> None:
         await asyncio.sleep(0.01)
         if probe.inbox.recv_nowait() is not None:
             break
+    else:
+        raise AssertionError(f"a subscription on {key}/probe never got a sample")
     probe.close()
 
 
-async def connected(a: Transport, b: Transport, keyexpr: str, sample_key: str) -> object:
-    """Subscribe on ``b``, publish probes from ``a`` until the route is up; return the sub."""
-    sub = b.subscribe(keyexpr, capacity=10_000)
+async def connected(
+    a: Transport, b: Transport, keyexpr: str, sample_key: str, delivery: Delivery = "fifo"
+) -> Any:
+    """Subscribe on ``b``, publish probes from ``a`` until the route is up; return the sub,
+    emptied: the last probe is marked, and everything up to it taken out."""
+    sub = b.subscribe(keyexpr, delivery=delivery, capacity=10_000)
     pub = a.publisher(sample_key)
     for _ in range(500):
         pub.put(b"probe")
@@ -37,8 +43,8 @@ async def connected(a: Transport, b: Transport, keyexpr: str, sample_key: str) -
             break
     else:
         raise AssertionError("route never came up")
-    await asyncio.sleep(0.05)
-    sub.inbox.drain()
+    pub.put(b"last probe")  # one publisher, one key: it arrives after every other probe
+    await wait_for(lambda: (sample_key, b"last probe") in sub.inbox.drain(), what="last probe")
     return sub
 
 
@@ -61,14 +67,32 @@ async def test_fifo_delivers_in_order_with_wildcards(transports: Make) -> None:
     for i in range(200):
         pub.put(i.to_bytes(2, "big"))
         other.put(b"no")
+    pub.put(b"end")  # after every "no": had one matched, it would have come before this
     got: list[int] = []
-    while len(got) < 200:
+    while True:
         key, data = await asyncio.wait_for(sub.inbox.recv(), 10)
         assert key == "damn/t/votes/turn/x"
+        if data == b"end":
+            break
         got.append(int.from_bytes(data, "big"))
     assert got == list(range(200))
-    await asyncio.sleep(0.05)
     assert sub.inbox.recv_nowait() is None
+
+
+async def test_a_declared_key_still_receives_the_same_samples(transports: Make) -> None:
+    """declare_keyexpr is a routing hint: what arrives, in order, is unchanged, also after
+    the declaration is closed."""
+    a, b = transports(), transports()
+    sub = await connected(a, b, "damn/t/votes/turn/*", "damn/t/votes/turn/x")
+    declared = b.declare_keyexpr("damn/t/votes/turn/x")
+    pub = a.publisher("damn/t/votes/turn/x")
+    for i in range(50):
+        pub.put(i.to_bytes(2, "big"))
+    got = [await asyncio.wait_for(sub.inbox.recv(), 10) for _ in range(50)]
+    assert got == [("damn/t/votes/turn/x", i.to_bytes(2, "big")) for i in range(50)]
+    declared.close()
+    pub.put(b"after")
+    assert await asyncio.wait_for(sub.inbox.recv(), 10) == ("damn/t/votes/turn/x", b"after")
 
 
 async def test_double_star_matches_many_chunks(transports: Make) -> None:
@@ -96,18 +120,16 @@ async def test_publish_never_delivers_inline(transports: Make) -> None:
 
 async def test_latest_keeps_newest_per_key(transports: Make) -> None:
     a, b = transports(), transports()
-    probe = await connected(a, b, "damn/t/state/*", "damn/t/state/x")
-    probe.close()  # type: ignore[attr-defined]
-    sub = b.subscribe("damn/t/state/*", delivery="latest")
-    await asyncio.sleep(0.2)
+    sub = await connected(a, b, "damn/t/state/*", "damn/t/state/x", delivery="latest")
+    received, dropped = sub.inbox.received, sub.inbox.dropped
     p1, p2 = a.publisher("damn/t/state/x"), a.publisher("damn/t/state/y")
     for i in range(50):
         p1.put(b"x%d" % i)
     p2.put(b"y0")
-    await wait_for(lambda: sub.inbox.received >= 51, what="51 samples")
+    await wait_for(lambda: sub.inbox.received >= received + 51, what="51 samples")
     got = dict(sub.inbox.drain())
     assert got == {"damn/t/state/x": b"x49", "damn/t/state/y": b"y0"}
-    assert sub.inbox.dropped >= 49 - 1  # superseded samples are counted
+    assert sub.inbox.dropped - dropped >= 49 - 1  # superseded samples are counted
 
 
 async def test_fifo_bound_drops_oldest(transports: Make) -> None:
@@ -145,10 +167,11 @@ async def test_liveliness_appears_and_disappears(transports: Make) -> None:
 async def test_liveliness_history_reports_existing_tokens(transports: Make) -> None:
     a, b = transports(), transports()
     a.declare_token("damn/t/alive/arbiter/turn")
-    await asyncio.sleep(0.2)
+    assert await alive_eventually(b, ["damn/t/alive/arbiter/turn"])  # b knows it: history
     watch = b.watch_liveliness("damn/t/alive/*/*")
     ev = await asyncio.wait_for(watch.recv(), 10)
-    assert ev.alive and ev.key == "damn/t/alive/arbiter/turn"
+    assert ev.alive
+    assert ev.key == "damn/t/alive/arbiter/turn"
 
 
 async def test_query_and_queryable(transports: Make) -> None:

@@ -68,14 +68,34 @@ def turn_votes(
     )
 
 
-async def status_info(c: Cluster, name: str = "turn") -> dict[str, str]:
+async def status_info(c: Cluster, name: str = "turn", timeout: float = 30.0) -> dict[str, str]:
+    """The arbiter's status, once it answers (a child starting on a busy machine is slow)."""
     assert c.bus is not None
-    for _ in range(50):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
         replies = await c.bus.query(c.topics.node("arbiter", name), NodeStatus, timeout=2.0)
         if replies:
             return replies[0].info
         await asyncio.sleep(0.1)
     raise AssertionError("the arbiter never answered its status query")
+
+
+async def counted(c: Cluster, want: dict[str, int]) -> dict[str, str]:
+    """The arbiter's status info once its counters ``turn.<name>`` reach ``want`` (after
+    10 s: as it is, for the test's own assertion to report)."""
+    for _ in range(100):
+        info = await status_info(c)
+        if all(int(info.get(f"turn.{k}", "0")) >= n for k, n in want.items()):
+            break
+        await asyncio.sleep(0.1)
+    return info
+
+
+async def after_cycles(reports: Collector, n: int) -> None:
+    """Wait for ``n`` more reports: the arbiter has cycled over what was sent before."""
+    last = reports.last()
+    seq = last.seq if last is not None else 0
+    await reports.wait(lambda r: r.seq >= seq + n, what=f"{n} more reports")
 
 
 class Foreign:
@@ -128,7 +148,7 @@ async def test_a_bad_vote_right_after_a_good_one_never_removes_the_behavior(
             f.put("avoid", turn_votes("avoid", votes_for(-0.1), stamp_ns=time.time_ns() - 10**8))
             bad_kinds += 3
             await asyncio.sleep(0.2)
-        await asyncio.sleep(0.5)
+        await after_cycles(reports, 3)
         got = reports.messages
         with_avoid = [r for r in got if "avoid" in statuses(r)]
         assert len(with_avoid) >= 10
@@ -137,7 +157,7 @@ async def test_a_bad_vote_right_after_a_good_one_never_removes_the_behavior(
         # and commands near its 0.05, never the bad votes' -0.1.
         assert len(valid) >= len(with_avoid) - 1, [statuses(r) for r in with_avoid]
         assert all(abs(r.command - 0.05) < 0.01 for r in valid), [r.command for r in valid]
-        info = await status_info(c)
+        info = await counted(c, {"votes_refused.range": 15, "votes_refused.schema": 15})
         assert int(info["turn.votes_refused.range"]) == 15, info
         assert int(info["turn.votes_refused.schema"]) == 15, info
         # The stale-stamped one is older than the good vote just kept: refused or superseded.
@@ -154,11 +174,7 @@ async def test_every_refused_sample_is_counted_by_reason(port: int, tmp_path: Pa
         f.put("avoid", b"\x93\x01\x02")  # an array, not a map
         f.put("avoid", turn_votes("avoid", votes_for(0.0), seq=99) + b"\x00")  # trailing byte
         want = {"range": 20, "schema": 1, "not_msgpack": 1}
-        for _ in range(100):  # until every sample was taken in (a cycle is 0.2 s)
-            info = await status_info(c)
-            if all(int(info.get(f"turn.votes_refused.{r}", "0")) >= n for r, n in want.items()):
-                break
-            await asyncio.sleep(0.1)
+        info = await counted(c, {f"votes_refused.{r}": n for r, n in want.items()})
         assert int(info["turn.votes_refused.range"]) == 20, info
         assert int(info["turn.votes_refused.schema"]) == 1, info
         assert int(info["turn.votes_refused.not_msgpack"]) == 1, info
@@ -177,11 +193,11 @@ async def test_the_newest_vote_wins_within_a_cycle_whatever_the_arrival_order(
             f.put("b", turn_votes("b", votes_for(0.1), seq=2 * k + 2, stamp_ns=t + 1))
             f.put("b", turn_votes("b", votes_for(-0.1), seq=2 * k + 1, stamp_ns=t))
             await asyncio.sleep(0.2)
-        await asyncio.sleep(0.4)
-        counted = [r for r in reports.messages if statuses(r).get("b") == "valid"]
-        assert len(counted) >= 5
-        assert all(r.command == pytest.approx(0.1, abs=0.006) for r in counted), [
-            r.command for r in counted
+        await after_cycles(reports, 2)
+        valid = [r for r in reports.messages if statuses(r).get("b") == "valid"]
+        assert len(valid) >= 5
+        assert all(r.command == pytest.approx(0.1, abs=0.006) for r in valid), [
+            r.command for r in valid
         ]
 
 
@@ -195,11 +211,11 @@ async def test_a_vote_counts_only_under_its_own_key(port: int, tmp_path: Path) -
                 f.good("avoid", 0.12, key_name="x")
                 f.good("bad name", 0.12)  # a name outside the documented characters
                 await asyncio.sleep(0.1)
-            await asyncio.sleep(0.4)
+            await after_cycles(reports, 2)
             recent = reports.messages[-5:]
             assert all(r.command == pytest.approx(0.0, abs=1e-3) for r in recent)
             assert all(set(statuses(r)) == {"avoid"} for r in recent)
-            info = await status_info(c)
+            info = await counted(c, {"votes_refused.key": 10, "votes_refused.name": 10})
             assert int(info["turn.votes_refused.key"]) >= 10, info
             assert int(info["turn.votes_refused.name"]) >= 10, info
         finally:

@@ -11,7 +11,6 @@ replacement (then a driver leaves the device as it is on close).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 from collections.abc import Coroutine
 from typing import Any
 
@@ -33,11 +32,18 @@ class HeadDriverBase:
         self._task = asyncio.create_task(run, name=f"{name}-{what}")
 
     async def _stop(self) -> None:
-        """Cancel the device task and wait for it (safe when none runs)."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await self._task
+        """Cancel the device task and wait for it (safe when none runs).
+
+        Cancelled again until it ends: on Python 3.11 ``asyncio.wait_for`` returns the
+        inner result, swallowing the cancellation, when both come at once (a read that
+        completes as the bridge closes), and the task would go on forever."""
+        task = self._task
+        if task is not None:
+            while not task.done():
+                task.cancel()
+                await asyncio.wait({task}, timeout=0.1)
+            if not task.cancelled():
+                task.exception()  # retrieved: how the task ended is not close()'s concern
             self._task = None
 
     @property

@@ -440,7 +440,8 @@ class MavlinkGimbalDriver(HeadDriverBase):
         return None
 
     def _setpoint(self, pitch: float, yaw: float, flags: int = FLAG_YAW_IN_VEHICLE_FRAME) -> None:
-        assert self._manager is not None and self._dg is not None
+        assert self._manager is not None
+        assert self._dg is not None
         self._dg.send(
             encode_pitchyaw(
                 self._tx,

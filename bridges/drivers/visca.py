@@ -648,9 +648,7 @@ class ViscaDriver(HeadDriverBase):
                     return True
                 self._command_error(r)  # a command failing while it runs
             return False
-        if r.kind in ("ack", "error"):
-            return True
-        return False
+        return r.kind in ("ack", "error")
 
     def _command_error(self, r: Reply) -> None:
         self.errors += 1

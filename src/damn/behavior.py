@@ -14,6 +14,7 @@ vote was computed for, time-to-live) and publishes it on
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
@@ -34,6 +35,7 @@ from damn.messages import (
     UtilityVotes,
     VehicleState,
     VoteHeader,
+    in_unit_range,
     pack_f32,
     space_spec,
 )
@@ -254,6 +256,8 @@ class Behavior(Node, Generic[R]):
             raise ValueError(
                 f"{self.name}.vote() returned shape {a.shape}, the space has shape {shape}"
             )
+        if in_unit_range(a):  # the common case, without numpy calls for small spaces
+            return pack_f32(a)
         bad = ~np.isfinite(a) | (a < -1.0) | (a > 1.0)
         if bad.any():
             self.votes_clipped += int(bad.sum())
@@ -306,8 +310,9 @@ class SpeedBehavior(Behavior[float | NDArray[np.float64]]):
     """A behavior that limits speed.
 
     ``vote`` returns a float (the highest speed it accepts, m/s: the arbiter
-    takes the minimum of these maxima) or an array over ``self.space`` (speed
-    bins, for the vote-over-bins mode), or None.
+    takes the minimum of these maxima; negative asks to reverse, down to
+    ``min_speed``) or an array over ``self.space`` (speed bins from ``min_speed``
+    to ``max_speed``, for the vote-over-bins mode), or None.
     """
 
     default_arbiter = "speed"
@@ -319,16 +324,19 @@ class SpeedBehavior(Behavior[float | NDArray[np.float64]]):
         *,
         bins: int = 51,
         max_speed: float = 2.0,
+        min_speed: float = 0.0,
         **kwargs: Any,
     ) -> None:
         super().__init__(name, **kwargs)
-        self.space = speed_space(bins, max_speed)
+        if not (math.isfinite(min_speed) and min_speed <= 0.0):
+            raise ValueError(f"min_speed must be <= 0 m/s (reverse), got {min_speed!r}")
+        self.space = speed_space(bins, max_speed, min_speed)
         self._spec = space_spec(self.space)
 
     def build(self, header: VoteHeader, result: float | NDArray[np.float64]) -> Message:
         if isinstance(result, int | float | np.floating):
             value = float(result)
-            if not np.isfinite(value) or value < 0:
+            if not np.isfinite(value) or value < self.space.lo:
                 raise ValueError(f"{self.name}.vote() returned max speed {value}")
             return SpeedVotes(header=header, max_speed=value)
         return SpeedVotes(header=header, space=self._spec, votes=self._clip(result, self.space))

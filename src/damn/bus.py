@@ -8,6 +8,7 @@ rate, and dropped: it never reaches the caller.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from collections import Counter
@@ -33,7 +34,8 @@ class Statistics:
     bytes_out: int = 0
     decode_errors: Counter[str] = field(default_factory=Counter)
     wrong_type: int = 0
-    """Samples of another damn message type than the one their key carries."""
+    """Samples of another damn message type than the one their key carries (or, for
+    votes, another behavior's vote than the one its key names)."""
     degraded: str = ""
     """Why this process is degraded (the latest wrong-type sample), or empty."""
     _last_log: float = 0.0
@@ -46,7 +48,7 @@ class Statistics:
         first = not self.degraded
         self.degraded = f"{got} on {key} (expects {expected})"
         if first:
-            log.error("wrong message type on %s: %s, expected %s", key, got, expected)
+            log.error("a sample that does not belong on %s: %s, expected %s", key, got, expected)
 
     def bad(self, key: str, err: WireError, log_interval_s: float = 2.0) -> None:
         """Count a dropped payload; log at most once per ``log_interval_s``."""
@@ -178,6 +180,16 @@ class Subscription(Generic[M]):
     async def wait(self) -> None:
         """Wait until something (good or bad) is pending."""
         await self._raw.inbox.wait_nonempty()
+
+    @property
+    def pending(self) -> int:
+        """Samples waiting (good or bad, not decoded yet)."""
+        return self._raw.inbox.pending
+
+    def notify(self, waiter: asyncio.Future[None]) -> None:
+        """Complete ``waiter`` when a sample arrives (check :attr:`pending` first);
+        see :meth:`damn.transport.base.Inbox.notify`."""
+        self._raw.inbox.notify(waiter)
 
     @property
     def received(self) -> int:

@@ -22,7 +22,8 @@ import numpy as np
 
 from damn.deploy import Deployment, check_wiring, parse_deployment, project_root
 from damn.deploy.supervisor import Supervisor
-from damn.messages import ArbiterReport, SimStatus, unpack_f32
+from damn.extras import extra
+from damn.messages import ArbiterReport, ModeState, SimStatus, unpack_f32
 from damn.sim.world import load_scenario
 
 
@@ -66,6 +67,7 @@ class MissionLog:
     last_turn: ArbiterReport | None = None
     last_speed: ArbiterReport | None = None
     curvatures: list[float] = field(default_factory=list)
+    modes: list[str] = field(default_factory=list)  # the mode manager's, in the order seen
 
 
 class MissionMonitor:
@@ -81,11 +83,13 @@ class MissionMonitor:
 
     async def run(self) -> str:
         """Until the goal is reached, time runs out, or a process fails; returns why."""
-        assert self.sup is not None and self.sup.bus is not None
+        assert self.sup is not None
+        assert self.sup.bus is not None
         t = self.sup.topics
         status_sub = self.sup.bus.subscribe(t.sim_status, SimStatus, capacity=10_000)
         turn_sub = self.sup.bus.subscribe(t.report("turn"), ArbiterReport, capacity=10_000)
         speed_sub = self.sup.bus.subscribe(t.report("speed"), ArbiterReport, delivery="latest")
+        mode_sub = self.sup.bus.subscribe(t.mode, ModeState, capacity=1000)
         last_print = 0.0
         wall_start = time.monotonic()
         while True:
@@ -96,6 +100,8 @@ class MissionMonitor:
                 self.take_report(rep)
             for _, rep in speed_sub.drain():
                 self.log.last_speed = rep
+            for _, ms in mode_sub.drain():
+                self.take_mode(ms)
             failed = [c.spec.name for c in self.sup.children.values() if c.state == "failed"]
             if failed:
                 return f"process failed: {', '.join(failed)}"
@@ -121,6 +127,13 @@ class MissionMonitor:
             self._stuck_since = self._stuck_since if self._stuck_since is not None else sim_t
         else:
             self._stuck_since = None
+
+    def take_mode(self, ms: ModeState) -> None:
+        """Record the mode manager's mode (it repeats it every second)."""
+        if not self.log.modes or self.log.modes[-1] != ms.mode:
+            self.log.modes.append(ms.mode)
+            if self.out is not None and len(self.log.modes) > 1:
+                print(f"mode -> {ms.mode}", file=self.out, flush=True)
 
     def take_report(self, rep: ArbiterReport) -> None:
         """Record one turn-arbiter report."""
@@ -182,7 +195,13 @@ def steering_smoothness(curvatures: list[float]) -> dict[str, float]:
     return {"sign_flips": flips, "mean_abs_dk": float(np.mean(np.abs(np.diff(k))))}
 
 
-def summarize(monitor: MissionMonitor, reason: str, scenario: str, wall_s: float) -> dict[str, Any]:
+def summarize(
+    monitor: MissionMonitor,
+    reason: str,
+    scenario: str,
+    wall_s: float,
+    recovery_mode: str | None = None,
+) -> dict[str, Any]:
     log = monitor.log
     last = log.statuses[-1] if log.statuses else None
     traj = [(s.pose.x, s.pose.y) for s in log.statuses]
@@ -204,6 +223,8 @@ def summarize(monitor: MissionMonitor, reason: str, scenario: str, wall_s: float
         "cycles_without_command": log.cycles_without_command,
         "real_time_factor": last.real_time_factor if last else 0.0,
         "sim_held_s": last.held_s if last else 0.0,
+        "modes": log.modes,
+        "recoveries": sum(m == recovery_mode for m in log.modes) if recovery_mode else 0,
         **steering_smoothness(log.curvatures),
         **coverage(last),
     }
@@ -247,10 +268,11 @@ def head_footprints(
 
 def render_votes_png(report: ArbiterReport, path: Path) -> None:
     """One turn-arbiter cycle as a picture: each behavior's votes, the fused curve, the choice."""
-    import matplotlib
+    with extra("viz", "the demo's pictures"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+        matplotlib.use("Agg")
+        from matplotlib.figure import Figure
 
     assert report.space is not None
     ks = np.linspace(report.space.lo, report.space.hi, report.space.n)
@@ -286,27 +308,32 @@ async def run_demo(
     echo_logs: bool = False,
     out: TextIO | None = sys.stdout,
     time_limit_s: float | None = None,
+    group: str | None = None,
 ) -> dict[str, Any]:
-    """Run the mission to its end; write the PNGs and summary.json; return the summary."""
+    """Run the mission to its end; write the PNGs and summary.json; return the summary.
+    ``group``: every process runs as a node of that one group process."""
     dep = build_demo_deployment(
         template, scenario=scenario, seed=seed, speedup=speedup, strategy=strategy
     )
+    if group is not None:
+        dep = dep.grouped(group)
     problems = check_wiring(dep, project_root(Path(template)))
     if problems:
         raise ValueError("demo deployment does not wire up:\n  " + "\n  ".join(problems))
     sc = load_scenario(scenario)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir.mkdir(parents=True, exist_ok=True)  # noqa: ASYNC240  start-up, before the mission runs: one local mkdir
     sup = Supervisor(
         dep,
         log_dir=out_dir / "logs",
         echo=out if echo_logs else None,
-        root=template.resolve().parent.parent,
+        root=template.resolve().parent.parent,  # noqa: ASYNC240  start-up, before the mission runs: one local path resolved
     )
     wall0 = time.monotonic()
     if out is not None:
         print(
             f"damn demo: scenario {sc.name!r} (goal {sc.goal[0]:.0f},{sc.goal[1]:.0f}), seed {seed}, "
-            f"{speedup:g}x real time; {len(dep.process)} processes over Zenoh on loopback",
+            f"{speedup:g}x real time; {len(dep.process)} "
+            f"{'nodes in one process' if group else 'processes'} over Zenoh on loopback",
             file=out,
             flush=True,
         )
@@ -316,7 +343,8 @@ async def run_demo(
         reason = await monitor.run()
     finally:
         await sup.shutdown()
-    summary = summarize(monitor, reason, scenario, time.monotonic() - wall0)
+    recovery = dep.modes.recovery.mode if dep.modes and dep.modes.recovery else None
+    summary = summarize(monitor, reason, scenario, time.monotonic() - wall0, recovery)
     traj = np.asarray([(s.pose.x, s.pose.y) for s in monitor.log.statuses]).reshape(-1, 2)
     from damn.sim.render import render_trajectory_png
 

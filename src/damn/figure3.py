@@ -23,6 +23,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from damn.extras import extra
 from damn.fusion import FusionResult, fuse
 from damn.spaces import CommandSpace, bump, curvature_space
 
@@ -207,11 +208,12 @@ def render_figure3_png(result: Figure3Result, path: str | os.PathLike[str]) -> N
     non-interactive Agg backend (imported here, so importing this module does not need
     matplotlib) and writes ``path``, overwriting it.
     """
-    import matplotlib
+    with extra("viz", "Figure 3's picture"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
     space = result.space
     x = space.values

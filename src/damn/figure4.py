@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from damn.arbiters.regard import RegardCore
+from damn.extras import extra
 from damn.messages import PanTiltCommand, Pose2D, Region, RegionVotes, VoteHeader, pack_f32
 
 ORIGIN = Pose2D(x=0.0, y=0.0, theta=0.0)
@@ -130,12 +131,13 @@ def format_figure4(r: Figure4Result) -> str:
 
 def render_figure4_png(r: Figure4Result, path: str | os.PathLike[str]) -> None:
     """Draw the ground plane with the votes and footprints, and the pan-tilt scores."""
-    import matplotlib
+    with extra("viz", "Figure 4's picture"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Polygon
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Polygon
 
     core = r.core
     fig = Figure(figsize=(12.0, 5.2), dpi=100, layout="constrained")

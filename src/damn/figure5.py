@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from damn.arbiters.path import PathCore
+from damn.extras import extra
 from damn.messages import DriveCommand, Pose2D, UtilityVotes, VoteHeader, pack_f32, unpack_f32
 
 POSE = Pose2D(x=0.0, y=1.5, theta=0.0)
@@ -103,11 +104,12 @@ def format_figure5(r: Figure5Result) -> str:
 
 
 def render_figure5_png(r: Figure5Result, path: str | os.PathLike[str]) -> None:
-    import matplotlib
+    with extra("viz", "Figure 5's picture"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+        matplotlib.use("Agg")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
     core = r.core
     fig = Figure(figsize=(12.0, 5.0), dpi=100, layout="constrained")

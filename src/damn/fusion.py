@@ -7,7 +7,9 @@ The pipeline is exposed step by step so it can be used offline (e.g. in notebook
 as the running arbiters use it:
 
 * :func:`weighted_sum` -> :func:`smooth` -> :func:`interpolate_peak`, or all at once
-  :func:`fuse` (returns a :class:`FusionResult`);
+  :func:`fuse` (returns a :class:`FusionResult`, bit for bit what the three steps give);
+  a :class:`Fuser` is :func:`fuse` set up once for one space, which an arbiter calls
+  every cycle (:meth:`Fuser.fuse_valid` for votes and weights checked on receipt);
 * the same pipeline over a 2-D :class:`~damn.spaces.GridSpace` (e.g. curvature x speed):
   :func:`smooth2d` -> :func:`interpolate_peak2d`, or :func:`fuse2d` (returns a
   :class:`FusionResult2D`);
@@ -32,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from damn.spaces import CommandSpace, GridSpace
 
 __all__ = [
+    "Fuser",
     "FusionResult",
     "FusionResult2D",
     "NoValidVotes",
@@ -71,18 +74,88 @@ def _as_weights(weights: ArrayLike, n: int) -> NDArray[np.float64]:
     return w
 
 
+# Up to this many behaviors, the weights are checked and summed as a Python list: a few
+# hundred nanoseconds where each numpy reduction costs about a microsecond.
+_LIST_WEIGHTS = 256
+
+
+def _total(wp: NDArray[np.float64]) -> float:
+    """Sum of positive weights, in one fixed order for a given vector (inf on overflow)."""
+    return float(sum(wp.tolist())) if wp.size <= _LIST_WEIGHTS else float(wp.sum())
+
+
+def _normalize(wp: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Positive, finite weights scaled to sum to 1 (a new array).
+
+    ``wp / sum(wp)``; only when that sum overflows are they divided by their largest first,
+    so huge weights still work. The same weights always give the same bits, whichever path
+    (:func:`_fast_weights` or :func:`_normalized_positive`) selected them."""
+    total = _total(wp)
+    if total < math.inf:
+        wn: NDArray[np.float64] = wp / total
+        return wn
+    wp = wp / wp.max()
+    wn = wp / _total(wp)
+    return wn
+
+
 def _normalized_positive(w: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Rows with positive weight and their weights normalized to sum to 1.
 
-    Dividing by the largest weight first keeps the sum from overflowing for huge weights.
-    Raises NoValidVotes when no weight is positive.
-    """
+    Raises NoValidVotes when no weight is positive."""
     rows = np.flatnonzero(w > 0.0)
     if rows.size == 0:
         raise NoValidVotes("no behavior has a positive weight; nothing to fuse")
-    wp = w[rows]
-    wp = wp / wp.max()
-    return rows, wp / wp.sum()
+    return rows, _normalize(w[rows])
+
+
+def _fast_weights(w: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """The normalized weights when every one is positive and their sum finite (the common
+    case, checked on a Python list), else None (then take the checked general path)."""
+    if not 0 < w.shape[0] <= _LIST_WEIGHTS:
+        return None
+    wl = w.tolist()
+    total = sum(wl)  # NaN or inf (or an overflow) fails the test below
+    if not (min(wl) > 0.0 and total < math.inf):
+        return None
+    wn: NDArray[np.float64] = w / total
+    return wn
+
+
+def _shape_error(v: NDArray[np.float64], w: NDArray[np.float64]) -> ValueError:
+    return ValueError(
+        f"weights shape {w.shape} does not match votes shape {v.shape}: expected ({v.shape[0]},)"
+    )
+
+
+def _select(
+    v: NDArray[np.float64], w_in: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The rows of ``v`` with a positive weight and their normalized weights.
+
+    ``v`` is (N, K) float64 and ``w_in`` float64; raises ValueError (shape, non-finite or
+    negative weights) or NoValidVotes like :func:`weighted_sum`."""
+    if w_in.shape != (v.shape[0],):
+        raise _shape_error(v, w_in)
+    wn = _fast_weights(w_in)
+    if wn is not None:
+        return v, wn
+    w = _as_weights(w_in, v.shape[0])
+    rows, wn = _normalized_positive(w)
+    return (v if rows.size == v.shape[0] else v[rows]), wn
+
+
+# The 2-D weighted sum as one einsum: unlike a BLAS matrix-vector product (whose SIMD
+# blocks and tail columns round differently), it does the same arithmetic for every option.
+_WSUM = "i,ij->j"
+
+
+def _check_finite(out: NDArray[np.float64]) -> None:
+    """Refuse non-finite votes, seen in the (K,) result: with positive weights a NaN or an
+    infinity in any counted row makes its column non-finite. The fast path is one dot
+    product (NaN or infinite unless every value is finite and below 1e154)."""
+    if not math.isfinite(out.dot(out)) and not np.isfinite(out).all():
+        raise ValueError("votes must be finite; sanitize them with damn.spaces.clip_votes")
 
 
 def weighted_sum(votes: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
@@ -92,12 +165,22 @@ def weighted_sum(votes: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
     behavior; ``weights`` is (N,). Only behaviors with ``w_i > 0`` take part, and weights are
     renormalized over the rows given, so pass only the behaviors whose votes are currently
     valid. The result is (K,) and, for votes in [-1, +1], stays in [-1, +1]. This is step (c)
-    of the paper's Figure 3.
+    of the paper's Figure 3, and exactly the ``weighted`` curve :func:`fuse` computes: one
+    vector-matrix product of the normalized weights with the counted rows (BLAS), so it is
+    monotone in every vote and column ``j`` depends on column ``j`` of the votes only.
 
     Raises ValueError on shape mismatch (the message names both shapes), on non-finite votes
     (sanitize with :func:`damn.spaces.clip_votes`), and on negative or non-finite weights;
     raises :class:`NoValidVotes` when no weight is positive (including N == 0).
     """
+    return _weighted_sum(votes, weights, uniform=False)
+
+
+def _weighted_sum(votes: ArrayLike, weights: ArrayLike, *, uniform: bool) -> NDArray[np.float64]:
+    """:func:`weighted_sum`; with ``uniform`` the product is an einsum doing the same
+    multiply-adds in the same order for every option (a BLAS product rounds its SIMD
+    blocks and its tail columns differently), so mirrored votes give an exactly
+    mirrored sum (what :func:`fuse2d` promises)."""
     v = np.asarray(votes, dtype=np.float64)
     w_in = np.asarray(weights, dtype=np.float64)
     if v.ndim != 2:
@@ -105,21 +188,13 @@ def weighted_sum(votes: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
             f"votes must be a 2-D (behaviors, options) array, got shape {v.shape} "
             f"(weights shape {w_in.shape})"
         )
-    if w_in.shape != (v.shape[0],):
-        raise ValueError(
-            f"weights shape {w_in.shape} does not match votes shape {v.shape}: "
-            f"expected ({v.shape[0]},)"
-        )
     if v.shape[1] == 0:
+        if w_in.shape != (v.shape[0],):
+            raise _shape_error(v, w_in)
         raise ValueError(f"votes need at least one option, got shape {v.shape}")
-    w = _as_weights(w_in, v.shape[0])
-    rows, wn = _normalized_positive(w)
-    selected = v if rows.size == v.shape[0] else v[rows]  # no copy when every weight counts
-    # Row-by-row accumulation in a fixed order: the result is monotone in every vote.
-    out = np.asarray((wn[:, None] * selected).sum(axis=0), dtype=np.float64)
-    # A non-finite vote makes the (K,) result non-finite: check the small array first.
-    if not np.isfinite(out).all() or not np.isfinite(selected).all():
-        raise ValueError("votes must be finite; sanitize them with damn.spaces.clip_votes")
+    selected, wn = _select(v, w_in)
+    out: NDArray[np.float64] = np.einsum(_WSUM, wn, selected) if uniform else wn @ selected
+    _check_finite(out)
     return out
 
 
@@ -133,6 +208,43 @@ def _gaussian_kernel(sigma_bins: float) -> NDArray[np.float64]:
     k = np.exp(-0.5 * (x / sigma_bins) ** 2)
     out = np.asarray(k / k.sum(), dtype=np.float64)
     out.flags.writeable = False
+    return out
+
+
+def _check_sigma(sigma_bins: float) -> float:
+    if not (math.isfinite(sigma_bins) and sigma_bins >= 0.0):
+        raise ValueError(f"sigma_bins must be finite and >= 0, got {sigma_bins!r}")
+    return float(sigma_bins)
+
+
+@functools.lru_cache(maxsize=64)
+def _edges(n: int, r: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Where the "nearest" edge values go in a padded buffer ``[r | n values | r]``, and
+    where they come from: one gather-scatter fills both ends."""
+    dst = np.concatenate((np.arange(r), np.arange(r + n, n + 2 * r))).astype(np.intp)
+    src = np.concatenate((np.full(r, r), np.full(r, r + n - 1))).astype(np.intp)
+    dst.flags.writeable = False
+    src.flags.writeable = False
+    return dst, src
+
+
+def _smooth_into(
+    buf: NDArray[np.float64],
+    kernel: NDArray[np.float64] | None,
+    edges: tuple[NDArray[np.intp], NDArray[np.intp]],
+) -> NDArray[np.float64]:
+    """Smooth the curve held in ``buf[r:-r]`` (``r`` the kernel's radius), a new array.
+
+    ``buf`` has ``r`` spare slots at each end, filled here with the end values ("nearest"
+    edges, ``edges`` from :func:`_edges`), so the smoothing is one correlation with the
+    precomputed kernel; ``kernel`` None means no smoothing (a copy)."""
+    if kernel is None:
+        return buf.copy()
+    if kernel.size > 1:
+        dst, src = edges
+        buf[dst] = buf[src]
+    # The kernel is symmetric, so correlation equals convolution; "valid" gives n outputs.
+    out: NDArray[np.float64] = np.correlate(buf, kernel, "valid")
     return out
 
 
@@ -150,15 +262,14 @@ def smooth(curve: ArrayLike, sigma_bins: float) -> NDArray[np.float64]:
     c = np.asarray(curve, dtype=np.float64)
     if c.ndim != 1 or c.size == 0:
         raise ValueError(f"curve must be a non-empty 1-D array, got shape {c.shape}")
-    if not (math.isfinite(sigma_bins) and sigma_bins >= 0.0):
-        raise ValueError(f"sigma_bins must be finite and >= 0, got {sigma_bins!r}")
-    if sigma_bins == 0.0:
+    sigma = _check_sigma(sigma_bins)
+    if sigma == 0.0:
         return c.copy()
-    kernel = _gaussian_kernel(float(sigma_bins))
-    radius = (kernel.size - 1) // 2
-    padded = np.concatenate((np.full(radius, c[0]), c, np.full(radius, c[-1])))  # "nearest"
-    # The kernel is symmetric, so convolution equals correlation; "valid" gives K outputs.
-    return np.asarray(np.convolve(padded, kernel, mode="valid"), dtype=np.float64)
+    kernel = _gaussian_kernel(sigma)
+    r = (kernel.size - 1) // 2
+    buf = np.empty(c.size + 2 * r)
+    buf[r : r + c.size] = c
+    return _smooth_into(buf, kernel, _edges(c.size, r))
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,20 +306,31 @@ def interpolate_peak(curve: ArrayLike) -> Peak:
     return _peak(c)
 
 
-def _peak(c: NDArray[np.float64]) -> Peak:
-    """:func:`interpolate_peak` without input checks (for curves finite by construction)."""
-    i = best_option(c, tol=0.0)
-    value = float(c[i])
-    if i == 0 or i == c.size - 1:
-        return Peak(index=i, position=float(i), value=value)
-    a, b, cc = float(c[i - 1]), value, float(c[i + 1])
-    denom = a - 2.0 * b + cc
-    # b is a maximum so a <= b and cc <= b, hence denom <= 0; denom == 0 means a flat top.
+def _peak_of(c: NDArray[np.float64]) -> tuple[int, float, float]:
+    """(index, position, value) of :func:`interpolate_peak`, without input checks (for
+    curves finite by construction)."""
+    n = c.shape[0]
+    i = int(c.argmax())  # the first maximum: any tie lies after it
+    value = c.item(i)
+    if i + 1 < n and c.item(i + 1 + int(c[i + 1 :].argmax())) == value:
+        i = best_option(c, tol=0.0)  # tied maxima: the one nearest the middle
+        value = c.item(i)
+    if i == 0 or i == n - 1:
+        return i, float(i), value
+    a, cc = c.item(i - 1), c.item(i + 1)
+    denom = a - 2.0 * value + cc
+    # value is a maximum so a <= value and cc <= value, hence denom <= 0; 0 is a flat top.
     if denom == 0.0:
-        return Peak(index=i, position=float(i), value=value)
+        return i, float(i), value
     offset = 0.5 * (a - cc) / denom
     offset = min(max(offset, -0.5), 0.5)
-    return Peak(index=i, position=float(i + offset), value=value)
+    return i, float(i + offset), value
+
+
+def _peak(c: NDArray[np.float64]) -> Peak:
+    """:func:`interpolate_peak` without input checks (for curves finite by construction)."""
+    i, position, value = _peak_of(c)
+    return Peak(index=i, position=position, value=value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,6 +356,140 @@ class FusionResult:
     score: float
 
 
+class Fuser:
+    """:func:`fuse` for one command space and smoothing width, set up once: what an arbiter
+    calls every cycle.
+
+    The Gaussian kernel, the option values and the buffer sizes are computed here, so a call
+    is a handful of numpy operations on the whole (N, K) vote matrix: one product of the
+    normalized weights with the votes (BLAS) into a buffer with room for the edges, one
+    gather-scatter filling the edges, one correlation with the kernel, two argmaxes and the
+    parabola in Python floats. No loop over behaviors or options runs in Python (except
+    over the weights, a list of N floats, to check and sum them).
+
+    ``fuser(votes, weights)`` is exactly ``fuse(space, votes, weights, sigma_bins=...,
+    interpolate=...)``: same checks, same errors, same bits. :meth:`fuse_valid` skips the
+    checks, for votes and weights checked once on receipt (an arbiter's vote store). A Fuser
+    holds no per-call state, so it may be shared between threads. Raises ValueError for a
+    negative or non-finite ``sigma_bins``.
+    """
+
+    __slots__ = (
+        "_edges",
+        "_kernel",
+        "_lo",
+        "_n",
+        "_r",
+        "_span",
+        "_step",
+        "_values",
+        "interpolate",
+        "sigma_bins",
+        "space",
+    )
+
+    def __init__(
+        self, space: CommandSpace, *, sigma_bins: float = 1.0, interpolate: bool = True
+    ) -> None:
+        self.space = space
+        self.sigma_bins = _check_sigma(sigma_bins)
+        self.interpolate = bool(interpolate)
+        n = self._n = int(space.n)
+        self._kernel = _gaussian_kernel(self.sigma_bins) if self.sigma_bins > 0.0 else None
+        r = self._r = 0 if self._kernel is None else (self._kernel.size - 1) // 2
+        self._edges = _edges(n, r)
+        values = space.values
+        values.flags.writeable = False
+        self._values = values
+        # CommandSpace.value_at's arithmetic, inlined (positions here are in [0, n - 1]).
+        self._lo, self._span = float(space.lo), float(space.hi) - float(space.lo)
+        self._step = self._span / (n - 1)
+
+    def __call__(self, votes: ArrayLike, weights: ArrayLike) -> FusionResult:
+        """:func:`fuse` with this fuser's space, smoothing and interpolation."""
+        v = np.asarray(votes, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != self._n:
+            raise ValueError(
+                f"votes shape {v.shape} does not match the command space: expected (N, {self._n})"
+            )
+        selected, wn = _select(v, np.asarray(weights, dtype=np.float64))
+        return self._run(selected, wn, check=True)
+
+    def fuse_valid(self, votes: NDArray[np.float64], weights: ArrayLike) -> FusionResult:
+        """:func:`fuse` of votes known to be valid, without checking them.
+
+        ``votes`` is a (N, K) float64 array of finite votes (what a vote store keeps:
+        checked when decoded), ``weights`` N positive weights (N >= 1). Only the weights
+        are looked at, as a list: anything but N positive weights with a finite sum (or
+        more than 256 behaviors) takes the checked path of :meth:`__call__`, which raises
+        on invalid weights. The result has the same bits as :meth:`__call__` would give;
+        for non-finite votes it is undefined."""
+        w = np.asarray(weights, dtype=np.float64)
+        wn = _fast_weights(w) if w.ndim == 1 else None
+        if wn is None:
+            return self(votes, w)
+        return self._run(votes, wn, check=False)
+
+    def _run(self, v: NDArray[np.float64], wn: NDArray[np.float64], *, check: bool) -> FusionResult:
+        # _check_finite, _smooth_into and _peak_of, inlined: a call costs as much as a
+        # numpy operation on these sizes.
+        n, r, kernel = self._n, self._r, self._kernel
+        buf = np.empty(n + 2 * r)  # the weighted sum, with r spare slots at each end
+        weighted = buf[r : r + n]
+        np.matmul(wn, v, out=weighted)
+        if check and not math.isfinite(weighted.dot(weighted)):
+            _check_finite(weighted)
+        if kernel is None:
+            smoothed = weighted.copy()
+        else:
+            if r:
+                dst, src = self._edges
+                buf[dst] = buf[src]  # "nearest" edges
+            smoothed = np.correlate(buf, kernel, "valid")
+        # The peak (see _peak_of): the first maximum; any tie lies after it.
+        i = int(smoothed.argmax())
+        score = smoothed.item(i)
+        if i + 1 < n and smoothed.item(i + 1 + int(smoothed[i + 1 :].argmax())) == score:
+            i = best_option(smoothed, tol=0.0)  # tied maxima: the one nearest the middle
+            score = smoothed.item(i)
+        position = float(i)
+        if self.interpolate:
+            if 0 < i < n - 1:
+                a, c = smoothed.item(i - 1), smoothed.item(i + 1)
+                denom = a - 2.0 * score + c
+                if denom != 0.0:
+                    position = i + min(max(0.5 * (a - c) / denom, -0.5), 0.5)
+            # CommandSpace.value_at(position), for a position in [0, n - 1]
+            if position == n - 1:
+                command = self.space.hi
+            elif position.is_integer():  # what np.linspace gives for option i
+                command = position * self._step + self._lo
+            else:
+                command = self._lo + self._span * (position / (n - 1))
+        else:
+            command = self._values.item(i)
+        weighted.setflags(write=False)
+        smoothed.setflags(write=False)
+        return FusionResult(weighted, smoothed, i, position, command, score)
+
+
+_FUSERS: dict[tuple[int, float, bool], tuple[CommandSpace, Fuser]] = {}
+
+
+def _fuser(space: CommandSpace, sigma_bins: float, interpolate: bool) -> Fuser:
+    """The :class:`Fuser` :func:`fuse` uses for these settings, made once per space object
+    (looked up by identity: hashing a dataclass costs more than the product itself)."""
+    key = (id(space), sigma_bins, interpolate)
+    hit = _FUSERS.get(key)
+    if hit is not None and hit[0] is space:
+        return hit[1]
+    if len(_FUSERS) >= 64:
+        _FUSERS.clear()
+    fuser = Fuser(space, sigma_bins=sigma_bins, interpolate=interpolate)
+    _FUSERS[key] = (space, fuser)  # holding the space keeps its id from being reused
+    return fuser
+
+
 def fuse(
     space: CommandSpace,
     votes: ArrayLike,
@@ -250,31 +506,23 @@ def fuse(
     curve; with ``interpolate=False`` it is exactly the value of the best bin. Use this in
     arbiters and to replay recorded votes offline. Raises ValueError on malformed input and
     :class:`NoValidVotes` if no behavior has a positive weight.
+
+    The result's ``weighted`` is exactly :func:`weighted_sum` and ``smoothed`` exactly
+    :func:`smooth` of it; an arbiter calling this every cycle can hold a :class:`Fuser`.
     """
     v = np.asarray(votes, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != space.n:
         raise ValueError(
             f"votes shape {v.shape} does not match the command space: expected (N, {space.n})"
         )
-    weighted = weighted_sum(v, weights)
-    smoothed = smooth(weighted, sigma_bins)
-    peak = _peak(smoothed)  # finite: weighted_sum refused non-finite votes
-    if interpolate:
-        position = peak.position
-        command = space.value_at(position)
-    else:
-        position = float(peak.index)
-        command = float(space.values[peak.index])
-    weighted.flags.writeable = False
-    smoothed.flags.writeable = False
-    return FusionResult(
-        weighted=weighted,
-        smoothed=smoothed,
-        peak_index=peak.index,
-        peak_position=position,
-        command=command,
-        score=peak.value,
-    )
+    w = np.asarray(weights, dtype=np.float64)
+    wn = _fast_weights(w) if w.shape == (v.shape[0],) else None
+    selected = v
+    if wn is None:  # zero weights, or a malformed weight vector: the checked path
+        selected, wn = _select(v, w)
+    if not (math.isfinite(sigma_bins) and sigma_bins >= 0.0):
+        _check_sigma(sigma_bins)  # raises, naming the value (before the cache sees a NaN)
+    return _fuser(space, float(sigma_bins), bool(interpolate))._run(selected, wn, check=True)
 
 
 # --- 2-D fusion over a GridSpace -------------------------------------------------------------
@@ -459,7 +707,7 @@ def fuse2d(
             f"(N, {nx}, {ny}) or (N, {nx * ny})"
         )
     sigmas = _sigma_pair(sigma_bins)  # validate before doing any work
-    weighted = weighted_sum(flat, weights).reshape(nx, ny)
+    weighted = _weighted_sum(flat, weights, uniform=True).reshape(nx, ny)
     smoothed = smooth2d(weighted, sigmas)
     peak = _peak2d(smoothed)  # finite: weighted_sum refused non-finite votes
     ix, iy = peak.index

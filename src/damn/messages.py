@@ -22,7 +22,9 @@ short machine-readable ``reason``, so callers can count and drop bad input.
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
 from typing import Any, ClassVar, Generic, Literal, TypeVar, Union
 
 import msgspec
@@ -85,12 +87,62 @@ def _array(name: str, data: bytes, n: int | None = None) -> NDArray[np.float64]:
     return a
 
 
+_SWAR_MAX = 512
+"""Up to this many values, the range check reads bit patterns in one Python integer
+(:func:`_unit_masks`); above, numpy's vectorized max is cheaper (its cost per value is
+lower, its fixed cost higher: ~1 µs at 51 values against ~3, ~8 µs at 1001 against ~3)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _unit_masks(n: int, width: int = 4) -> tuple[int, int, int]:
+    """``n`` little-endian lanes of ``width`` bytes (4: float32, 8: float64) holding
+    the magnitude mask (``0x7fff...``), the sign bit (``0x8000...``) and the sign bit
+    plus the bits of 1.0 (``0xbf80_0000``, ``0xbff0_0000_0000_0000``)."""
+    one = b"\x00\x00\x80\x3f" if width == 4 else b"\x00" * 6 + b"\xf0\x3f"
+    magnitude = b"\xff" * (width - 1) + b"\x7f"
+    sign = b"\x00" * (width - 1) + b"\x80"
+    limit = one[:-1] + bytes([one[-1] | 0x80])
+    a, h, lh = (int.from_bytes(lane * n, "little") for lane in (magnitude, sign, limit))
+    return a, h, lh
+
+
+def _lanes_in_unit_range(
+    data: bytes, n: int, width: int, byteorder: Literal["little", "big"]
+) -> bool:
+    """True when all ``n`` IEEE floats of ``width`` bytes in ``data`` are in [-1, +1]
+    (NaN and infinities excluded): ``bits & magnitude <= bits(1.0)`` for every lane,
+    which holds exactly when ``(sign | bits(1.0)) - (bits & magnitude)`` keeps its top
+    bit; no lane borrows from the next, so one integer subtraction checks them all."""
+    magnitude, sign, limit = _unit_masks(n, width)
+    return (limit - (int.from_bytes(data, byteorder) & magnitude)) & sign == sign
+
+
+def in_unit_range(a: NDArray[np.float64]) -> bool:
+    """True when every value of the float64 array ``a`` is finite and in [-1, +1]
+    (cheap for small arrays: no numpy call below :data:`_SWAR_MAX` values)."""
+    n = a.size
+    if n <= _SWAR_MAX and a.dtype == np.float64:
+        return n == 0 or _lanes_in_unit_range(a.tobytes(), n, 8, sys.byteorder)
+    with np.errstate(invalid="ignore"):
+        return bool(np.abs(a).max() <= 1.0) if n else True
+
+
 def _unit_votes(name: str, data: bytes, n: int) -> None:
-    """Check ``n`` float32 votes in [-1, +1]: one max(|v|) on the fast path (a NaN
-    propagates through the max and fails the comparison, as does an infinity),
-    the detailed checks only when it fails, so the refusal reason stays precise."""
-    if len(data) == 4 * n and n and float(np.abs(np.frombuffer(data, _F32)).max()) <= 1.0:
-        return
+    """Check ``n`` float32 votes in [-1, +1].
+
+    The fast path: up to :data:`_SWAR_MAX` votes, the bit patterns, all lanes at once
+    in one Python integer (:func:`_lanes_in_unit_range`): ~1.4 µs for 201 votes and,
+    unlike three numpy calls (~3 µs hot), cheap when the caches are cold, as they are
+    on a bus hop (~4 µs against ~17 µs measured in a round trip); above, one
+    max(|v|) (a NaN propagates through the max and fails the comparison, as does an
+    infinity). The detailed checks run only when it fails, so the refusal reason
+    stays precise."""
+    if len(data) == 4 * n and n:
+        if n <= _SWAR_MAX:
+            if _lanes_in_unit_range(data, n, 4, "little"):
+                return
+        elif float(np.abs(np.frombuffer(data, _F32)).max()) <= 1.0:
+            return
     _in_unit_range(name, _array(name, data, n))
 
 
@@ -198,7 +250,10 @@ class SpeedVotes(Message, frozen=True, kw_only=True):
     """A speed behavior's vote: the highest speed it accepts, and/or votes over bins.
 
     ``max_speed`` (m/s) feeds the min-of-max rule; ``votes`` over ``space``
-    feed the vote-over-bins mode. At least one of the two must be present.
+    feed the vote-over-bins mode. At least one of the two must be present. A
+    negative ``max_speed`` asks to reverse at least that fast; an arbiter clips
+    the minimum to its own ``[min_speed, max_speed]``, so one without reverse
+    (``min_speed`` 0, the default) stops instead.
     """
 
     header: VoteHeader
@@ -212,8 +267,6 @@ class SpeedVotes(Message, frozen=True, kw_only=True):
             raise WireError("schema", "SpeedVotes needs max_speed or space+votes")
         if self.max_speed is not None:
             _finite("max_speed", self.max_speed)
-            if self.max_speed < 0:
-                raise WireError("range", f"max_speed must be >= 0, got {self.max_speed}")
         if self.space is not None:
             self.space.check()
             _unit_votes("votes", self.votes, self.space.n)
@@ -613,6 +666,7 @@ class ArbiterReport(Message, frozen=True, kw_only=True):
     chosen_index: list[int] = []  # index of the winning option along each axis
     decision: dict[str, float] = {}  # the command sent, by value name (e.g. curvature, speed)
     candidates: list[BehaviorEntry] = []  # processes waiting to take a name over (hot swap)
+    pose: Pose2D | None = None  # the vehicle pose this cycle decided for (None: none yet)
 
 
 class NodeStatus(Message, frozen=True, kw_only=True):

@@ -54,6 +54,8 @@ class Node:
     role: ClassVar[str] = "node"
     #: True for the process that *publishes* the simulated clock (it never follows it).
     clock_source: ClassVar[bool] = False
+    #: How long it keeps running after its supervisor died (the host's router: > 0).
+    linger_s: ClassVar[float] = 0.0
 
     def __init__(self, name: str, *, ns: str | None = None) -> None:
         self.name = check_name(name)
@@ -69,6 +71,7 @@ class Node:
         self._tasks: set[asyncio.Task[Any]] = set()
         self._failure: BaseException | None = None
         self._failed = asyncio.Event()
+        self.up = asyncio.Event()  # set once the node joined the bus and ran setup()
         self.rates: list[Rate] = []
         self.started_ns = 0
 
@@ -218,6 +221,7 @@ async def open_node(
             os.getpid(),
             ", simulated time" if isinstance(node._clock, SimClock) else "",
         )
+        node.up.set()
         yield node
     finally:
         for task in list(node._tasks):
@@ -259,13 +263,39 @@ async def serve(node: Node, transport: Transport, *, clock: Clock | None = None)
             raise node._failure
 
 
-async def _watch_supervisor(node: Node, supervisor_pid: int, period_s: float = 0.1) -> None:
+async def reparented(supervisor_pid: int, period_s: float = 0.1) -> None:
     """Return once the supervisor that started this process is gone: this process was
     reparented (its parent pid changed). Local, so a network cut between hosts never
-    looks like a supervisor's death; the node's :meth:`Node.supervisor_lost` runs first."""
-    while os.getppid() == supervisor_pid:
+    looks like a supervisor's death."""
+    while os.getppid() == supervisor_pid:  # noqa: ASYNC110  no event tells a process it was reparented: getppid() is polled
         await asyncio.sleep(period_s)
+
+
+async def _watch_supervisor(node: Node, supervisor_pid: int, period_s: float = 0.1) -> None:
+    """Return once the supervisor is gone (:func:`reparented`); the node's
+    :meth:`Node.supervisor_lost` runs first, then it lingers :attr:`Node.linger_s`."""
+    await reparented(supervisor_pid, period_s)
     node.supervisor_lost()
+    await asyncio.sleep(node.linger_s)
+
+
+def stop_on_signals(task: asyncio.Task[Any], what: str = "") -> None:
+    """SIGTERM and SIGINT cancel ``task``, once: a second signal (Ctrl-C twice, or
+    ``timeout`` signalling both the process and its group) must not cancel the
+    shutdown that the first one started, which would leave children running."""
+    loop = asyncio.get_running_loop()
+    cancelled = False
+
+    def stop() -> None:
+        nonlocal cancelled
+        if cancelled:
+            log.warning("%sstopping already: wait for the shutdown to finish", what)
+            return
+        cancelled = True
+        task.cancel()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop)
 
 
 def configure_logging() -> None:
@@ -276,6 +306,19 @@ def configure_logging() -> None:
         format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+
+
+def process_settings(
+    settings: ZenohSettings | None, sim_time: bool | None
+) -> tuple[ZenohSettings, bool]:
+    """A damn process's start: logging configured; ``settings`` (default ``DAMN_ZENOH``)
+    and ``sim_time`` (default ``DAMN_SIM_TIME=1``) resolved."""
+    configure_logging()
+    if settings is None:
+        settings = ZenohSettings.from_env()
+    if sim_time is None:
+        sim_time = os.environ.get(ENV_SIM_TIME, "") == "1"
+    return settings, sim_time
 
 
 def run_node(
@@ -294,18 +337,13 @@ def run_node(
 
     from damn.transport import open_zenoh
 
-    configure_logging()
-    if settings is None:
-        settings = ZenohSettings.from_env()
-    if sim_time is None:
-        sim_time = os.environ.get(ENV_SIM_TIME, "") == "1"
+    settings, sim_time = process_settings(settings, sim_time)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         task = asyncio.current_task()
         assert task is not None
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, task.cancel)
+        stop_on_signals(task, f"{node.role} {node.name}: ")
         transport = open_zenoh(settings)
         watch = None
         if os.environ.get(ENV_SUPERVISOR_PID, "").isdigit():

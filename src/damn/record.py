@@ -62,10 +62,14 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
-from mcap.records import Channel, Metadata
-from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+
+from damn.extras import extra
+
+with extra("record", "recordings"):  # a robot that only drives does not need mcap
+    from mcap.records import Channel, Metadata
+    from mcap.records import Message as McapMessage
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import CompressionType, Writer
 
 from damn.messages import ANY_CODEC, MESSAGE_TYPES, SCHEMA_VERSION, Message, WireError, to_builtins
 from damn.topics import keyexpr_matches
@@ -368,7 +372,7 @@ async def record(
     deadline = None if duration_s is None else loop.time() + duration_s
     sub = transport.subscribe(keyexpr, delivery="fifo", capacity=capacity)
     try:
-        with Path(path).open("wb") as stream:
+        with Path(path).open("wb") as stream:  # noqa: ASYNC230  the recorder writes this local file synchronously (MCAP writer); opening it is the same
             out = _McapOut(stream, keyexpr)
             try:
                 if ready is not None:

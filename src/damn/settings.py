@@ -18,6 +18,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 ENV_VAR = "DAMN_ZENOH"
+REAL_TIME_QUEUE = 16  # batches in each link's REAL_TIME queue (Zenoh's default: 2)
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|ws|quic|unixsock-stream)/(.+)$")
 
 
@@ -56,9 +57,16 @@ class ZenohSettings(BaseModel):
     multicast_scouting: bool = True
     gossip_scouting: bool = True
     lease_s: float | None = Field(default=None, gt=0)
+    connect_retry_s: float | None = Field(default=None, gt=0)  # a fixed reconnect period
+    # How long opening a session waits for its connect endpoints (None: Zenoh's default,
+    # a client fails at once): a host's processes start while its router comes up.
+    connect_timeout_s: float | None = Field(default=None, gt=0)
     timestamping: bool = False
     tls: TlsSettings | None = None
     auth: AuthSettings | None = None
+    # Raw Zenoh configuration items ({json5 path: value}) set after the others; damn up
+    # puts a router's generated ``access_control`` block here (damn.deploy.security).
+    extra: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("connect", "listen")
     @classmethod
@@ -85,10 +93,32 @@ class ZenohSettings(BaseModel):
             "scouting/gossip/enabled": self.gossip_scouting,
             "connect/endpoints": self.connect,
             "listen/endpoints": self.listen,
+            # Commands are express (one message a batch) with REAL_TIME priority: a
+            # router forwarding a cycle's three commands to a subscriber of all of them
+            # dropped one in four (under load) with Zenoh's queue of 2 batches.
+            "transport/link/tx/queue/size/real_time": REAL_TIME_QUEUE,
+            # Zenoh 1.10 copies each message over 3 KB (an ArbiterReport) into a 16 MiB
+            # shared-memory pool of the sender, which every local receiver maps too: 32 MB
+            # resident in each damn process (docs/performance.md, Start-up). Off; `extra`
+            # turns it back on.
+            "transport/shared_memory/transport_optimization/enabled": False,
         }
         if self.lease_s is not None:
             items["transport/link/tx/lease"] = int(self.lease_s * 1000)
             items["transport/link/tx/keep_alive"] = 4
+            # An attempt to open a link gives up after the lease too (Zenoh: 10 s): after a
+            # cut that dropped frames silently, the pending attempt otherwise held the
+            # reconnection for up to 10 s past the heal (tests/test_field.py).
+            items["transport/unicast/open_timeout"] = max(1000, int(self.lease_s * 1000))
+        if self.connect_retry_s is not None:
+            ms = max(1, int(self.connect_retry_s * 1000))
+            items["connect/retry"] = {
+                "period_init_ms": ms,
+                "period_max_ms": ms,
+                "period_increase_factor": 1.0,
+            }
+        if self.connect_timeout_s is not None:
+            items["connect/timeout_ms"] = int(self.connect_timeout_s * 1000)
         if self.timestamping:
             items["timestamping/enabled"] = True
         if self.tls is not None:
@@ -114,6 +144,7 @@ class ZenohSettings(BaseModel):
             if self.auth.dictionary_file is not None:
                 up["dictionary_file"] = str(self.auth.dictionary_file)
             items["transport/auth/usrpwd"] = up
+        items.update(self.extra)
         return items
 
     def to_env(self) -> str:

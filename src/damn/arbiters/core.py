@@ -171,15 +171,14 @@ class ArbiterCore(ABC):
         self, name: str, kept: Kept, status: Status, weight: float, now_ns: int, with_votes: bool
     ) -> BehaviorEntry:
         """One report line (override to add type-specific fields)."""
-        h = kept.msg.header
-        votes = getattr(kept.msg, "votes", b"")
+        votes = getattr(kept.msg, "votes", b"") if with_votes else b""
         return BehaviorEntry(
             name=name,
             status=status,
             weight=weight,
-            age_s=(now_ns - h.stamp_ns) / NS,
-            votes=votes if with_votes and isinstance(votes, bytes) else b"",
-            instance=h.instance,
+            age_s=(now_ns - kept.stamp_ns) / NS,
+            votes=votes if isinstance(votes, bytes) else b"",
+            instance=kept.instance,
         )
 
     def report(self, now_ns: int, status: str, **fields: Any) -> ArbiterReport:
@@ -199,4 +198,4 @@ class ArbiterCore(ABC):
     def latency(self, now_ns: int, names: list[str]) -> dict[str, float]:
         """Counted behavior -> seconds from its vote's stamp to ``now_ns``."""
         kept = self.store.kept
-        return {n: (now_ns - kept[n].msg.header.stamp_ns) / NS for n in names}
+        return {n: (now_ns - kept[n].stamp_ns) / NS for n in names}

@@ -13,6 +13,7 @@ a report carries every vote and costs more to encode).
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 from collections import Counter
 from typing import Any, ClassVar, Literal
@@ -20,8 +21,10 @@ from typing import Any, ClassVar, Literal
 import msgspec
 
 from damn.bus import Publisher, Subscription
+from damn.clock import SystemClock
 from damn.messages import ArbiterReport, Pose2D, VehicleState, WeightTable
 from damn.node import Node, load_entry
+from damn.transport.base import Closeable
 from damn.wiring import Port, Wiring
 
 from .core import ArbiterCore
@@ -29,6 +32,31 @@ from .steer import ArbiterConfig, DriveCore, SpeedCore, TurnCore
 from .store import VoteStore
 
 Kind = Literal["turn", "speed", "drive"]
+
+
+def _complete(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+def _when_done(fut: asyncio.Future[None], _task: asyncio.Task[None]) -> None:
+    _complete(fut)
+
+
+class _Wakeup:
+    """Wakes the on-arrival loop from the loop itself (``set``, as an ``asyncio.Event``
+    would): completes the future it waits on, or makes it skip the next wait."""
+
+    __slots__ = ("flag", "fut")
+
+    def __init__(self) -> None:
+        self.flag = False
+        self.fut: asyncio.Future[None] | None = None
+
+    def set(self) -> None:
+        self.flag = True
+        if self.fut is not None:
+            _complete(self.fut)
 
 
 def _config(value: dict[str, Any] | ArbiterConfig | None) -> ArbiterConfig:
@@ -81,6 +109,7 @@ class ArbiterNode(Node):
         self.vehicle = vehicle
         self.publish_reports = report
         self.capacity = capacity
+        self._declared: dict[str, Closeable] = {}  # vote keys declared to Zenoh
         if cores is not None:
             self.cores = list(cores)
             self.kind = "custom"
@@ -201,25 +230,38 @@ class ArbiterNode(Node):
                     self._wake.set()
 
     async def run(self) -> None:
-        self._wake = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        self._wake = _Wakeup()
         if not self.on_arrival:
             await self.every(self.rate_hz, self.cycle)
             return
         period = 1.0 / self.rate_hz
         last = -math.inf
-        loop = asyncio.get_running_loop()
+        wake = self._wake
+        votes = self._votes
+        system_clock = isinstance(self.clock, SystemClock)
+        # One future per wait, completed by whichever comes first: a vote inbox's
+        # wake-up, a liveliness loss (``_wake.set``) or the fallback timer. No task
+        # per inbox and no timer task (on the system clock), so a cycle on arrival
+        # costs one loop wake-up, not the start and cancellation of several tasks.
         while True:
-            waits: list[asyncio.Future[Any]] = [
-                asyncio.ensure_future(s.wait()) for s in self._votes
-            ]
-            waits.append(asyncio.ensure_future(self._wake.wait()))
-            waits.append(asyncio.ensure_future(self.clock.sleep(period)))
-            try:
-                await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
-            finally:
-                for w in waits:
-                    w.cancel()
-            self._wake.clear()
+            if not wake.flag and not any(s.pending for s in votes):
+                fut: asyncio.Future[None] = loop.create_future()
+                wake.fut = fut
+                for s in votes:
+                    s.notify(fut)
+                timer: asyncio.TimerHandle | asyncio.Task[None]
+                if system_clock:
+                    timer = loop.call_later(period, _complete, fut)
+                else:  # a manual or simulated clock: only its own sleep knows the time
+                    timer = loop.create_task(self.clock.sleep(period))
+                    timer.add_done_callback(functools.partial(_when_done, fut))
+                try:
+                    await fut
+                finally:
+                    wake.fut = None
+                    timer.cancel()
+            wake.flag = False
             gap = loop.time() - last
             if gap < self.min_interval_s:
                 await asyncio.sleep(self.min_interval_s - gap)
@@ -241,6 +283,18 @@ class ArbiterNode(Node):
                         "%s: weights v%d (mode %s)", store.arbiter, table.version, table.mode
                     )
             store.ingest(vsub.drain_raw(), now)
+        if len(self._declared) != sum(len(s.kept) for s in self.stores):
+            self._declare_votes()
+
+    def _declare_votes(self) -> None:
+        """Declare the vote key of every behavior kept (once each): Zenoh then resolves
+        its route once instead of for every vote (the receive thread's largest cost at a
+        high vote rate, docs/performance.md)."""
+        for store in self.stores:
+            for name in store.kept:
+                key = self.topics.votes(store.arbiter, name)
+                if key not in self._declared:
+                    self._declared[key] = self.bus.transport.declare_keyexpr(key)
 
     def cycle(self) -> None:
         """One arbitration cycle: ingest, decide, publish commands, then reports."""
@@ -249,7 +303,9 @@ class ArbiterNode(Node):
         self.cycles += 1
         decisions = [core.decide(now, self.pose) for core in self.cores]
         for d in decisions:
-            for out, cmd in d.commands.items():
+            # Newest first: a composite core adds its combined command last (a
+            # DriveCore: turn, speed, then drive, the one a bridge follows).
+            for out, cmd in reversed(d.commands.items()):
                 if hasattr(cmd, "instance"):  # which process sent it: bridges follow the newest
                     cmd = msgspec.structs.replace(cmd, instance=self.instance)
                 self._cmd_pubs[out].publish(cmd)
@@ -259,4 +315,6 @@ class ArbiterNode(Node):
         if self.publish_reports:
             for d in decisions:
                 for rep in d.reports:
+                    if self.pose is not None:  # the pose decided for: replays re-decide exactly
+                        rep = msgspec.structs.replace(rep, pose=self.pose)
                     self._report_pubs[rep.arbiter].publish(rep)

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import Field
 
 import damn.fusion as fusion
@@ -36,7 +35,6 @@ from damn.messages import (
     TurnVotes,
     pack_f32,
     space_spec,
-    unpack_f32,
 )
 from damn.spaces import CommandSpace, curvature_space, speed_space
 
@@ -53,6 +51,9 @@ class ArbiterConfig(CoreConfig):
     bins: int = Field(51, ge=3, le=100_000)
     max_curvature: float = Field(0.125, gt=0, allow_inf_nan=False, description="1/m; +-this")
     max_speed: float = Field(2.0, gt=0, allow_inf_nan=False, description="m/s; top of the space")
+    min_speed: float = Field(
+        0.0, le=0, allow_inf_nan=False, description="m/s; bottom of the space, < 0 allows reverse"
+    )
     speed_mode: Literal["min_of_max", "bins"] = "min_of_max"
     smoothing_sigma_bins: float = Field(1.0, ge=0, allow_inf_nan=False)
     interpolate: bool = True
@@ -142,6 +143,10 @@ class TurnCore(_Core1D):
         cfg = config if isinstance(config, ArbiterConfig) else ArbiterConfig(**(config or {}))
         self.space = curvature_space(cfg.bins, cfg.max_curvature)
         super().__init__(name, cfg)
+        self.store.keep_rows(self.space.n)  # votes as rows of one matrix, converted once
+        self.fuser = fusion.Fuser(
+            self.space, sigma_bins=cfg.smoothing_sigma_bins, interpolate=cfg.interpolate
+        )
 
     def speaks(self, msg: Any) -> bool:
         return bool(msg.space == self.spec)
@@ -161,21 +166,12 @@ class TurnCore(_Core1D):
             )
         names = [n for n, _, _ in valid]
         weights = [w for _, _, w in valid]
-        # One buffer for all rows: the votes were checked on receipt (finite, in [-1, +1]).
-        votes = (
-            np.frombuffer(b"".join(k.msg.votes for _, k, _ in valid), dtype="<f4")
-            .astype(np.float64)
-            .reshape(len(valid), -1)
-        )
+        # The rows of the counted votes: checked (finite, in [-1, +1], over this space) and
+        # converted to float64 once per vote, when first counted.
+        votes = self.store.matrix([k for _, k, _ in valid])
         w_arr = np.asarray(weights)
         if cfg.strategy == "fusion":
-            result = fusion.fuse(
-                self.space,
-                votes,
-                w_arr,
-                sigma_bins=cfg.smoothing_sigma_bins,
-                interpolate=cfg.interpolate,
-            )
+            result = self.fuser.fuse_valid(votes, w_arr)  # valid weights are finite, > 0
             command, chosen = result.command, result.peak_index
             weighted, smoothed = result.weighted, result.smoothed
         elif cfg.strategy == "priority":
@@ -211,8 +207,13 @@ class SpeedCore(_Core1D):
 
     def __init__(self, name: str, config: ArbiterConfig | dict[str, Any] | None = None) -> None:
         cfg = config if isinstance(config, ArbiterConfig) else ArbiterConfig(**(config or {}))
-        self.space = speed_space(cfg.bins, cfg.max_speed)
+        self.space = speed_space(cfg.bins, cfg.max_speed, cfg.min_speed)
         super().__init__(name, cfg)
+        if cfg.speed_mode == "bins":
+            self.store.keep_rows(self.space.n)
+        self.fuser = fusion.Fuser(
+            self.space, sigma_bins=cfg.smoothing_sigma_bins, interpolate=cfg.interpolate
+        )
 
     def speaks(self, msg: Any) -> bool:
         # min-of-max needs a max_speed; vote-over-bins needs votes over this very space.
@@ -234,10 +235,10 @@ class SpeedCore(_Core1D):
             name=name,
             status=status,
             weight=weight,
-            age_s=(now_ns - msg.header.stamp_ns) / NS,
+            age_s=(now_ns - kept.stamp_ns) / NS,
             votes=msg.votes,
             max_speed=msg.max_speed,
-            instance=msg.header.instance,
+            instance=kept.instance,
         )
 
     def cycle(self, now_ns: int, pose: Pose2D | None) -> CycleResult:
@@ -251,13 +252,9 @@ class SpeedCore(_Core1D):
         names = [n for n, _, _ in valid]
         extra: dict[str, Any] = {}
         if cfg.speed_mode == "bins":
-            rows: list[NDArray[np.float64]] = [unpack_f32(k.msg.votes) for _, k, _ in valid]
-            result = fusion.fuse(
-                self.space,
-                np.vstack(rows),
+            result = self.fuser.fuse_valid(
+                self.store.matrix([k for _, k, _ in valid]),
                 np.asarray([w for _, _, w in valid]),
-                sigma_bins=cfg.smoothing_sigma_bins,
-                interpolate=cfg.interpolate,
             )
             command = result.command
             extra = {
@@ -268,7 +265,8 @@ class SpeedCore(_Core1D):
         else:
             best = fusion.min_of_max([k.msg.max_speed for _, k, _ in valid])
             assert best is not None
-            command = min(best, cfg.max_speed)
+            # A negative maximum asks to reverse; only as far as this arbiter allows.
+            command = min(max(best, cfg.min_speed), cfg.max_speed)
         return self._finish(now_ns, command, names, space=self.spec, behaviors=entries, **extra)
 
 

@@ -5,7 +5,8 @@ one arbiter name and says, every cycle, which of them count. It is the
 receiving half of the vote contract in ``docs/protocol.md`` ("Receiving
 votes"), usable by any arbiter core whatever its vote type.
 
-On receipt (:meth:`VoteStore.ingest` for encoded samples, :meth:`VoteStore.offer`
+On receipt (:meth:`VoteStore.ingest` for encoded samples, or its two halves
+:meth:`VoteStore.absorb` and :meth:`VoteStore.settle`; :meth:`VoteStore.offer`
 for decoded ones) a sample is *refused*, counted under its reason and changes
 nothing, when:
 
@@ -43,6 +44,8 @@ from dataclasses import dataclass
 from typing import Any, Generic, Literal, TypeVar
 
 import msgspec
+import numpy as np
+from numpy.typing import NDArray
 
 from damn.clock import NS
 from damn.geometry import angle_diff
@@ -55,19 +58,22 @@ Status = Literal["unknown", "zero_weight", "future", "stale", "pose", "space", "
 #: Reasons a vote sample is refused on receipt beyond the wire reasons.
 StoreReason = Literal["key", "name", "departed", "swapped", "older"]
 STORE_REASONS: tuple[StoreReason, ...] = ("key", "name", "departed", "swapped", "older")
+# Refusals for a sample's age or process: an older sample of the same batch and process
+# could only be refused for the same reason, so it is not tried.
+_AGE_REASONS = frozenset(("older", "departed", "swapped"))
 
 RESTART_JUMP_NS = NS
 """A vote more than this much older than the kept one of the same process is taken:
 the sender restarted (or its clock jumped back)."""
 
 
-class _PeekHeader(msgspec.Struct):
+class _PeekHeader(msgspec.Struct, gc=False):
     stamp_ns: int
     seq: int
     instance: str = ""
 
 
-class _PeekVote(msgspec.Struct):
+class _PeekVote(msgspec.Struct, gc=False):  # one per sample: never tracked by the GC
     header: _PeekHeader
 
 
@@ -84,12 +90,110 @@ class Rules:
     pose_sensitive: bool = True  # vehicle-relative votes go wrong as the vehicle moves
 
 
-@dataclass(slots=True)
 class Kept:
-    """A behavior's kept vote and when it was received (store clock, ns)."""
+    """A behavior's kept vote and when it was received (store clock, ns).
 
-    msg: Any
-    received_ns: int
+    What the rules read every cycle is taken from the vote's header once, when it is
+    kept (and again whenever ``msg`` is set): ``source``, ``stamp_ns``, ``seq``,
+    ``instance``, ``pose`` and ``ttl_ns`` (``ttl_s`` in ns). ``space_ok`` caches the
+    store's space check of this vote (None: not asked yet).
+    """
+
+    __slots__ = (
+        "_msg",
+        "instance",
+        "pose",
+        "received_ns",
+        "seq",
+        "source",
+        "space_ok",
+        "stamp_ns",
+        "ttl_ns",
+    )
+
+    def __init__(self, msg: Any, received_ns: int) -> None:
+        self.received_ns = received_ns
+        self.msg = msg
+
+    @property
+    def msg(self) -> Any:
+        """The vote (a decoded, checked message)."""
+        return self._msg
+
+    @msg.setter
+    def msg(self, msg: Any) -> None:
+        h = msg.header
+        self._msg = msg
+        self.source: str = h.source
+        self.stamp_ns: int = h.stamp_ns
+        self.seq: int = h.seq
+        self.instance: str = h.instance
+        self.pose: Pose2D = h.pose
+        self.ttl_ns: float = h.ttl_s * NS
+        self.space_ok: bool | None = None
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Kept):
+            return NotImplemented
+        return bool(self._msg == other._msg and self.received_ns == other.received_ns)
+
+    __hash__ = None  # type: ignore[assignment]  # mutable, compared by value
+
+    def __repr__(self) -> str:
+        return f"Kept(msg={self._msg!r}, received_ns={self.received_ns!r})"
+
+
+class _Rows:
+    """The kept votes of one store as rows of one float64 matrix (``K`` columns).
+
+    One row per behavior name, written when a cycle first counts that name's current
+    vote (so a vote is converted from its float32 bytes once, however many cycles use
+    it, and never for the votes superseded before a cycle); freed when the name is
+    forgotten. :meth:`take` gives the rows of the counted votes, in the order asked.
+    """
+
+    def __init__(self, k: int) -> None:
+        self.k = k
+        self.matrix: NDArray[np.float64] = np.zeros((8, k))
+        self.slot: dict[str, int] = {}
+        self.written: list[Any] = [None] * 8  # the vote each row holds (by identity)
+        self.free: list[int] = list(range(7, -1, -1))
+
+    def _grow(self) -> None:
+        n = self.matrix.shape[0]
+        bigger = np.zeros((2 * n, self.k))
+        bigger[:n] = self.matrix
+        self.matrix = bigger
+        self.written += [None] * n
+        self.free += list(range(2 * n - 1, n - 1, -1))
+
+    def release(self, name: str) -> None:
+        s = self.slot.pop(name, None)
+        if s is not None:
+            self.written[s] = None
+            self.free.append(s)
+
+    def take(self, kepts: list[Kept]) -> NDArray[np.float64]:
+        """(len(kepts), K) float64: the votes of ``kepts`` (each over this store's space,
+        so ``msg.votes`` holds K float32), a view when their rows are already in order."""
+        slot, written = self.slot, self.written
+        idx: list[int] = []
+        for kept in kepts:
+            s = slot.get(kept.source)
+            if s is None:
+                if not self.free:
+                    self._grow()
+                    written = self.written
+                s = slot[kept.source] = self.free.pop()
+            msg = kept.msg
+            if written[s] is not msg:
+                self.matrix[s] = np.frombuffer(msg.votes, dtype="<f4")
+                written[s] = msg
+            idx.append(s)
+        m = len(idx)
+        if m and idx[0] == 0 and idx[-1] == m - 1 and idx == list(range(m)):
+            return self.matrix[:m]
+        return self.matrix.take(idx, axis=0)
 
 
 class VoteStore(Generic[V]):
@@ -102,7 +206,10 @@ class VoteStore(Generic[V]):
     has weight 1); a stray sender never counts once a table names the others.
     ``space_check(msg)`` returns True when a vote speaks the arbiter's space.
     ``on_bad(key, error)`` is told of every sample refused by the codec (the
-    node counts it in its statistics).
+    node counts it in its statistics). ``space_check`` must depend on the vote only:
+    its answer is kept with the vote. With ``rows`` = K > 0 the votes (``msg.votes``,
+    K float32 for a vote over the arbiter's space) are also kept as rows of one
+    float64 matrix, for :meth:`matrix`.
     """
 
     def __init__(
@@ -115,6 +222,7 @@ class VoteStore(Generic[V]):
         rules: Rules | None = None,
         space_check: Callable[[V], bool] | None = None,
         on_bad: Callable[[str, WireError], None] | None = None,
+        rows: int = 0,
     ) -> None:
         self.arbiter = check_name(arbiter, "arbiter")
         self.vote_type = vote_type
@@ -141,39 +249,94 @@ class VoteStore(Generic[V]):
         self.superseded = 0
         self.refused: Counter[str] = Counter()
         self.statuses: Counter[str] = Counter()
+        self._rows = _Rows(rows) if rows > 0 else None
+        # Samples absorbed and not settled yet: (key, process) -> (stamp, seq, order, data),
+        # in arrival order; ``_order`` numbers the arrivals of the batch.
+        self._pending: dict[tuple[str, str], list[tuple[int, int, int, bytes]]] = {}
+        self._order = 0
 
     # -- receipt --------------------------------------------------------------
 
     def ingest(self, samples: Iterable[tuple[str, bytes]], now_ns: int) -> None:
-        """Take a batch of encoded samples (oldest arrival first)."""
-        groups: dict[tuple[str, str], list[tuple[int, int, int, bytes]]] = {}
-        order = 0
+        """Take a batch of encoded samples (oldest arrival first): :meth:`absorb` then
+        :meth:`settle`."""
+        self.absorb(samples)
+        self.settle(now_ns)
+
+    def absorb(self, samples: Iterable[tuple[str, bytes]]) -> None:
+        """Peek at encoded samples (oldest arrival first) and hold them for :meth:`settle`.
+
+        Only each sample's header is read (its stamp, seq and process): the cheap part of
+        receipt, which a node may do as samples arrive, between cycles. A sample that
+        does not even peek is refused now (counted under the codec's reason). Samples
+        absorbed before one :meth:`settle` form one batch, whatever the number of calls.
+        """
+        groups = self._pending
+        peek = _PEEK.decode
+        order = self._order
         for key, data in samples:
             order += 1
             try:
-                h = _PEEK.decode(data).header
+                h = peek(data).header
             except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
                 self.received += 1
                 self._decode(key, data)  # refused: counted under the codec's reason
                 continue
-            group = groups.pop((key, h.instance), None) or []
-            group.append((h.stamp_ns, h.seq, order, data))
-            groups[(key, h.instance)] = group  # re-inserted: newest arrivals last
-        for (key, _instance), group in groups.items():
-            group.sort(reverse=True)  # newest (stamp, seq) first; ties: latest arrival
-            for i, (*_, data) in enumerate(group):
-                self.received += 1
-                msg = self._decode(key, data)
-                if msg is None:
-                    continue
+            gk = (key, h.instance)
+            group = groups.get(gk)
+            if group is None:
+                groups[gk] = [(h.stamp_ns, h.seq, order, data)]
+            else:
+                group.append((h.stamp_ns, h.seq, order, data))
+        self._order = order
+
+    def settle(self, now_ns: int) -> None:
+        """Decide on the samples absorbed since the last call, at ``now_ns``.
+
+        Per (key, process) only the newest by (``stamp_ns``, ``seq``) is decoded and
+        offered (ties: the latest arrival); the older ones are tried, newest first, only
+        if it is refused for what it holds (a bad payload, a wrong name), and are
+        otherwise counted as superseded, never decoded. Groups are taken in the order of
+        their newest arrival."""
+        groups = self._pending
+        if not groups:
+            return
+        self._pending = {}
+        self._order = 0
+        items = list(groups.items())
+        if len(items) > 1:
+            items.sort(key=lambda kv: kv[1][-1][2])
+        for (key, _instance), group in items:
+            best = max(group) if len(group) > 1 else group[0]
+            self.received += 1
+            msg = self._decode(key, best[3])
+            if msg is not None:
                 reason = self._offer(key, msg, now_ns)
-                if reason is None or reason in ("older", "departed", "swapped"):
-                    # Kept, or refused for its age or process: the older ones of this
-                    # batch could only be refused for the same reason.
-                    rest = len(group) - i - 1
+                if reason is None or reason in _AGE_REASONS:
+                    rest = len(group) - 1
                     self.received += rest
                     self.superseded += rest
-                    break
+                    continue
+            if len(group) > 1:
+                self._fall_back(key, group, now_ns)
+
+    def _fall_back(self, key: str, group: list[tuple[int, int, int, bytes]], now_ns: int) -> None:
+        """The newest sample of ``group`` was refused for what it holds: try the older
+        ones, newest first, until one is kept or refused for its age or process."""
+        group.sort(reverse=True)
+        for i, (*_, data) in enumerate(group[1:], start=1):
+            self.received += 1
+            msg = self._decode(key, data)
+            if msg is None:
+                continue
+            reason = self._offer(key, msg, now_ns)
+            if reason is None or reason in _AGE_REASONS:
+                # Kept, or refused for its age or process: the older ones of this
+                # batch could only be refused for the same reason.
+                rest = len(group) - i - 1
+                self.received += rest
+                self.superseded += rest
+                return
 
     def offer(self, key: str, msg: V, now_ns: int) -> str | None:
         """Offer one decoded, checked vote that came on ``key``; the refusal reason, or None."""
@@ -200,7 +363,13 @@ class VoteStore(Generic[V]):
     def _offer(self, key: str, msg: V, now_ns: int) -> StoreReason | None:
         h = msg.header  # type: ignore[attr-defined]
         src: str = h.source
-        if key.rpartition("/")[2] != src:
+        named = key.rpartition("/")[2]
+        if named != src:
+            # Another behavior's vote on this key (a stale Zenoh key mapping after a
+            # reconnect delivered it here, or a sender misnamed): as bad as a wrong type.
+            if self.on_wrong is not None:
+                kind = self.vote_type.__name__
+                self.on_wrong(key, f"{kind} from {src!r}", f"{kind} from {named!r}")
             return self._refuse("key")
         try:
             check_name(src)
@@ -212,9 +381,8 @@ class VoteStore(Generic[V]):
                 return self._refuse("departed")  # sent before its process died
             del self.departed[src]
         old = self.kept.get(src)
-        if old is not None and h.instance != old.msg.header.instance:
-            oh = old.msg.header
-            owner_stale = now_ns - oh.stamp_ns > oh.ttl_s * NS
+        if old is not None and h.instance != old.instance:
+            owner_stale = now_ns - old.stamp_ns > old.ttl_ns
             if h.instance in self.retired.get(src, ()):
                 # The older process of a swap that handed over: it counts again only
                 # once the owner's vote is stale (a replacement that stopped voting).
@@ -225,23 +393,20 @@ class VoteStore(Generic[V]):
                 # only once a cycle finds its vote valid (see :meth:`classify`).
                 cands = self.candidates.setdefault(src, {})
                 prev = cands.get(h.instance)
-                if prev is not None and (h.stamp_ns, h.seq) <= (
-                    prev.msg.header.stamp_ns,
-                    prev.msg.header.seq,
-                ):
+                if prev is not None and (h.stamp_ns, h.seq) <= (prev.stamp_ns, prev.seq):
                     return self._refuse("older")
                 cands[h.instance] = Kept(msg, now_ns)
                 self.accepted += 1
                 return None
-        elif old is not None:
-            oh = old.msg.header
-            if (h.stamp_ns, h.seq) <= (oh.stamp_ns, oh.seq) and (
-                h.stamp_ns >= oh.stamp_ns - RESTART_JUMP_NS
-            ):
-                return self._refuse("older")
-        if old is not None and h.instance != old.msg.header.instance:
+        elif (
+            old is not None
+            and (h.stamp_ns, h.seq) <= (old.stamp_ns, old.seq)
+            and h.stamp_ns >= old.stamp_ns - RESTART_JUMP_NS
+        ):
+            return self._refuse("older")
+        if old is not None and h.instance != old.instance:
             self.retired.setdefault(src, set()).discard(h.instance)
-            self.retired[src].add(old.msg.header.instance)
+            self.retired[src].add(old.instance)
         self.kept[src] = Kept(msg, now_ns)
         self.accepted += 1
         return None
@@ -256,6 +421,8 @@ class VoteStore(Generic[V]):
         self.departed[behavior] = now_ns
         self.retired.pop(behavior, None)
         self.candidates.pop(behavior, None)
+        if self._rows is not None:
+            self._rows.release(behavior)
         return self.kept.pop(behavior, None) is not None
 
     # -- weights --------------------------------------------------------------
@@ -276,25 +443,31 @@ class VoteStore(Generic[V]):
 
     # -- validity -------------------------------------------------------------
 
+    def _space_ok(self, kept: Kept) -> bool:
+        ok = kept.space_ok
+        if ok is None:
+            ok = kept.space_ok = self.space_check is None or bool(self.space_check(kept.msg))
+        return ok
+
     def status(self, kept: Kept, now_ns: int, pose: Pose2D | None) -> Status:
         """The validity of a kept vote at ``now_ns`` for the current ``pose``."""
-        h = kept.msg.header
-        name = h.source
+        name = kept.source
         if name not in self.weights and self.default_weight == 0:
             return "unknown"
         if self.weight_of(name) <= 0:
             return "zero_weight"
         rules = self.rules
-        if h.stamp_ns - now_ns > rules.future_tolerance_s * NS:
+        if kept.stamp_ns - now_ns > rules.future_tolerance_s * NS:
             return "future"
-        if now_ns - h.stamp_ns > h.ttl_s * NS:
+        if now_ns - kept.stamp_ns > kept.ttl_ns:
             return "stale"
-        if rules.pose_sensitive and pose is not None and h.pose.frame == pose.frame:
-            if math.hypot(h.pose.x - pose.x, h.pose.y - pose.y) > rules.max_pose_distance_m:
+        p = kept.pose
+        if rules.pose_sensitive and pose is not None and p.frame == pose.frame:
+            if math.hypot(p.x - pose.x, p.y - pose.y) > rules.max_pose_distance_m:
                 return "pose"
-            if abs(angle_diff(h.pose.theta, pose.theta)) > rules.max_pose_heading_rad:
+            if abs(angle_diff(p.theta, pose.theta)) > rules.max_pose_heading_rad:
                 return "pose"
-        if self.space_check is not None and not self.space_check(kept.msg):
+        if not self._space_ok(kept):
             return "space"
         return "valid"
 
@@ -305,19 +478,17 @@ class VoteStore(Generic[V]):
         for name in list(self.candidates):
             cands = self.candidates[name]
             for inst, k in list(cands.items()):
-                if now_ns - k.msg.header.stamp_ns > k.msg.header.ttl_s * NS:
+                if now_ns - k.stamp_ns > k.ttl_ns:
                     del cands[inst]
             if not cands:
                 del self.candidates[name]
                 continue
-            inst, best = max(cands.items(), key=lambda kv: kv[1].msg.header.stamp_ns)
+            inst, best = max(cands.items(), key=lambda kv: kv[1].stamp_ns)
             owner = self.kept.get(name)
-            owner_stale = owner is None or (
-                now_ns - owner.msg.header.stamp_ns > owner.msg.header.ttl_s * NS
-            )
+            owner_stale = owner is None or (now_ns - owner.stamp_ns > owner.ttl_ns)
             if owner_stale or self.status(best, now_ns, pose) == "valid":
                 if owner is not None:
-                    self.retired.setdefault(name, set()).add(owner.msg.header.instance)
+                    self.retired.setdefault(name, set()).add(owner.instance)
                 self.retired.get(name, set()).discard(inst)
                 self.kept[name] = best
                 del cands[inst]
@@ -327,6 +498,8 @@ class VoteStore(Generic[V]):
 
     def waiting(self, now_ns: int, pose: Pose2D | None) -> list[tuple[str, Kept, Status]]:
         """Votes of processes waiting to take a name over, with the status they have."""
+        if not self.candidates:
+            return []
         return [
             (n, k, self.status(k, now_ns, pose))
             for n in sorted(self.candidates)
@@ -335,14 +508,67 @@ class VoteStore(Generic[V]):
 
     def classify(self, now_ns: int, pose: Pose2D | None) -> list[tuple[str, Kept, Status]]:
         """Every kept vote with its status, sorted by behavior name (counted in
-        ``status.<status>``: one per vote per cycle). Hands names over first."""
-        self.hand_over(now_ns, pose)
-        out = [
-            (n, self.kept[n], self.status(self.kept[n], now_ns, pose)) for n in sorted(self.kept)
-        ]
-        for _, _, st in out:
-            self.statuses[st] += 1
+        ``status.<status>``: one per vote per cycle). Hands names over first.
+
+        The rules of :meth:`status`, with what does not change within a cycle (the
+        table, the thresholds, the pose) looked up once."""
+        if self.candidates:
+            self.hand_over(now_ns, pose)
+        kept = self.kept
+        weights, default = self.weights, self.default_weight
+        rules = self.rules
+        future_ns = rules.future_tolerance_s * NS
+        check_pose = rules.pose_sensitive and pose is not None
+        frame, px, py, ptheta = "", 0.0, 0.0, 0.0
+        if pose is not None:
+            frame, px, py, ptheta = pose.frame, pose.x, pose.y, pose.theta
+        max_d, max_h = rules.max_pose_distance_m, rules.max_pose_heading_rad
+        space_ok = self._space_ok
+        hypot = math.hypot
+        out: list[tuple[str, Kept, Status]] = []
+        counts: dict[str, int] = {}
+        for n in sorted(kept):
+            k = kept[n]
+            st: Status
+            w = weights.get(n)
+            if w is None and default == 0:
+                st = "unknown"
+            elif (default if w is None else w) <= 0:
+                st = "zero_weight"
+            elif k.stamp_ns - now_ns > future_ns:
+                st = "future"
+            elif now_ns - k.stamp_ns > k.ttl_ns:
+                st = "stale"
+            elif (
+                check_pose
+                and (p := k.pose).frame == frame
+                and (hypot(p.x - px, p.y - py) > max_d or abs(angle_diff(p.theta, ptheta)) > max_h)
+            ):
+                st = "pose"
+            elif not (k.space_ok if k.space_ok is not None else space_ok(k)):
+                st = "space"
+            else:
+                st = "valid"
+            out.append((n, k, st))
+            counts[st] = counts.get(st, 0) + 1
+        self.statuses.update(counts)
         return out
+
+    def keep_rows(self, k: int) -> None:
+        """Keep the votes (``msg.votes``: K float32) as rows of one float64 matrix too,
+        for :meth:`matrix` (the ``rows`` argument, for a store made elsewhere)."""
+        if k < 1:
+            raise ValueError(f"rows must be >= 1, got {k}")
+        if self._rows is None or self._rows.k != k:
+            self._rows = _Rows(k)
+
+    def matrix(self, kepts: list[Kept]) -> NDArray[np.float64]:
+        """The votes of ``kepts`` (kept votes over this store's space) as the rows of a
+        (len(kepts), K) float64 array, in that order; each vote is converted from its
+        float32 bytes once, the first time it is asked for. Needs ``rows`` = K."""
+        if self._rows is None:
+            raise ValueError("this store keeps no rows (made without rows=K)")
+        return self._rows.take(kepts)
 
     def counters(self) -> dict[str, int]:
         """Monotonic counters: ``received``, ``accepted``, ``superseded``,

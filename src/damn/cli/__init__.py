@@ -15,17 +15,21 @@ the helpers):
 - :mod:`damn.cli.deploy`: ``check``, ``up``, ``down``, ``ps``, ``logs``,
   ``start``, ``stop``, ``swap``, ``estop``, ``mode``, ``weights``;
 - :mod:`damn.cli.bus`: ``version``, ``echo``, ``pub``, ``nodes``, ``router``,
-  ``record``, ``replay``, ``inspect``, ``export``.
+  ``record``, ``replay``, ``inspect``, ``export``;
+- :mod:`damn.cli.operator`: ``view``, ``top``, ``plot`` (and ``replay --rearbitrate``).
 
 This module exposes ``app`` and ``main`` (the console script ``damn``).
 """
 
 from __future__ import annotations
 
-from damn.cli import bus, deploy, mission
-from damn.cli.common import app
+import typer
 
-__all__ = ["app", "bus", "deploy", "main", "mission"]
+from damn.cli import bus, deploy, mission, operator
+from damn.cli.common import app
+from damn.extras import MissingExtraError, extra_of
+
+__all__ = ["app", "bus", "deploy", "main", "mission", "operator"]
 
 # ``damn --help`` lists commands, then sub-apps, in this order; anything not
 # named here follows in registration order.
@@ -53,6 +57,9 @@ _HELP_ORDER = (
     "replay",
     "inspect",
     "export",
+    "view",
+    "top",
+    "plot",
     "bench",
     "mode",
     "weights",
@@ -70,8 +77,16 @@ app.registered_groups.sort(key=lambda g: _help_position(g.name))
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app(prog_name="damn")
+    """Console-script entry point: a missing extra is one line naming it, not a traceback."""
+    try:
+        app(prog_name="damn")
+    except ModuleNotFoundError as e:
+        found = extra_of(e.name)
+        if found is None:
+            raise
+        error = e if isinstance(e, MissingExtraError) else MissingExtraError(*found)
+        typer.secho(f"error: {error}", err=True, fg=typer.colors.RED)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":  # pragma: no cover

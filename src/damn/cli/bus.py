@@ -1,13 +1,15 @@
 """The bus commands: look at and drive the Zenoh bus, record and replay it.
 
 ``damn version``; live traffic: ``echo``, ``pub``, ``nodes`` (live processes),
-``router`` (a Zenoh router in this process); recordings (MCAP): ``record``,
-``replay``, ``inspect``, ``export``.
+``router`` (a Zenoh router in this process), ``engage`` (re-engage MAVLink bridges
+after a pilot took over); recordings (MCAP): ``record``, ``replay``, ``inspect``,
+``export``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -17,7 +19,7 @@ import typer
 
 from damn.cli.common import G, app, client_settings, fail, run_async, settings
 from damn.settings import ZenohSettings
-from damn.topics import Topics
+from damn.topics import Topics, check_name
 from damn.version import __version__
 
 
@@ -198,6 +200,56 @@ def nodes(
 
 
 @app.command()
+def engage(
+    name: Annotated[str, typer.Argument(help="The bridge to re-engage (default: all).")] = "*",
+    reason: Annotated[str, typer.Option(help="Who or why (in the bridge's log).")] = "",
+) -> None:
+    """Re-engage MAVLink bridges after a pilot took over: they send moving setpoints again
+    once the vehicle is in GUIDED (PX4: OFFBOARD) and armed. Exit 1 if none answered."""
+    import os
+
+    from damn.messages import Codec, NodeStatus, WireError
+    from damn.transport import open_zenoh
+
+    if name != "*":
+        try:
+            check_name(name, "bridge name")
+        except ValueError as e:
+            fail(str(e))
+    key = f"{Topics(G.ns).prefix}/engage/bridge/{name}"
+    who = f"cli@{os.uname().nodename}" + (f": {reason}" if reason else "")
+    codec: Codec[NodeStatus] = Codec(NodeStatus)
+
+    async def main() -> list[NodeStatus]:
+        transport = open_zenoh(client_settings())
+        try:
+            for _ in range(3):  # a fresh session may not have routes yet: ask again
+                replies = await transport.query(key, who.encode(), timeout=1.0)
+                out = []
+                for _key, data in replies:
+                    with contextlib.suppress(WireError):
+                        out.append(codec.decode(data))
+                if out:
+                    return out
+            return []
+        finally:
+            transport.close()
+
+    statuses = run_async(main)
+    if not statuses:
+        fail(f"no MAVLink bridge {name!r} answered in namespace {G.ns!r}", code=1)
+    for st in sorted(statuses, key=lambda s: s.name):
+        info = st.info
+        moving = info.get("driver.moving_allowed") == "1"
+        typer.echo(
+            f"{st.name}: engaged; "
+            + ("moving setpoints allowed" if moving else f"waiting: {info.get('driver.hold', '')}")
+            + f" (vehicle mode {info.get('driver.vehicle_mode')}, "
+            f"armed {info.get('driver.vehicle_armed')})"
+        )
+
+
+@app.command()
 def router(
     listen: Annotated[
         list[str] | None, typer.Option("--listen", "-l", help="Endpoints (default tcp/[::]:7447).")
@@ -266,14 +318,65 @@ def replay(
         str | None, typer.Option(help="Publish into this namespace instead of the recorded one.")
     ] = None,
     loop: Annotated[bool, typer.Option(help="Start again at the end, until Ctrl-C.")] = False,
+    rearbitrate: Annotated[
+        bool,
+        typer.Option(
+            help="Publish nothing: re-decide the recorded cycles offline and compare the "
+            "commands with the recorded ones (docs/operator.md)."
+        ),
+    ] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="With --rearbitrate: ARBITER.KEY=VALUE, e.g. turn.weights.avoid=0.5."
+        ),
+    ] = None,
+    strategy: Annotated[
+        str | None, typer.Option(help="With --rearbitrate: the turn arbiters' strategy.")
+    ] = None,
+    deployment: Annotated[
+        Path | None, typer.Option(help="With --rearbitrate: the arbiters' configuration.")
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option(help="With --rearbitrate: PNG of recorded vs re-decided.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="With --rearbitrate: print JSON.")
+    ] = False,
 ) -> None:
-    """Publish a recording again on its original keys and timing."""
+    """Publish a recording again on its original keys and timing (or, with
+    --rearbitrate, decide its cycles again offline)."""
     from damn.record import ns_remap
     from damn.record import replay as do_replay
     from damn.transport import open_zenoh
 
     if not path.exists():
         fail(f"{path}: no such file")
+    if rearbitrate:
+        from damn.cli.operator import rearbitrate_command
+
+        rearbitrate_command(
+            path,
+            sets=list(set_ or []),
+            strategy=strategy,
+            deployment=deployment,
+            plot_path=plot,
+            as_json=as_json,
+        )
+        return
+    given = [
+        n
+        for n, v in (
+            ("--set", set_),
+            ("--strategy", strategy),
+            ("--deployment", deployment),
+            ("--plot", plot),
+            ("--json", as_json or None),
+        )
+        if v
+    ]
+    if given:
+        fail(f"{given[0]} needs --rearbitrate")
 
     async def main() -> Any:
         transport = open_zenoh(client_settings())

@@ -13,7 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import signal
 from collections.abc import Awaitable, Callable
 from typing import Annotated, Any, TypeVar
 
@@ -109,13 +108,19 @@ def settings() -> ZenohSettings:
 
 
 def client_settings() -> ZenohSettings:
-    """Settings for a short-lived client: the local deployment's hub when one runs."""
+    """Settings for a short-lived client: a client of this host's router when a
+    deployment runs here (so it works while other hosts are unreachable)."""
     from damn.deploy.supervisor import read_run_file
 
     st = settings()
     info = read_run_file(G.ns)
-    if info is not None and info.get("hub") and not st.connect and not os.environ.get("DAMN_ZENOH"):
-        return ZenohSettings(multicast_scouting=False, connect=[info["hub"]])
+    router = info and (info.get("router") or info.get("hub"))
+    if router and not st.connect and not os.environ.get("DAMN_ZENOH"):
+        # With [security], the run file (0600) carries this host's cli@<host> credentials.
+        auth = (info.get("settings") or {}).get("auth") if info else None
+        return ZenohSettings.model_validate(
+            {"mode": "client", "multicast_scouting": False, "connect": [router], "auth": auth}
+        )
     return st
 
 
@@ -124,11 +129,11 @@ def run_async(main: Callable[[], Awaitable[T]]) -> T:
     import uvloop
 
     async def wrapper() -> T:
-        loop = asyncio.get_running_loop()
+        from damn.node import stop_on_signals
+
         task = asyncio.current_task()
         assert task is not None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, task.cancel)
+        stop_on_signals(task)  # once: a second Ctrl-C must not cut `damn up`'s shutdown short
         return await main()
 
     try:

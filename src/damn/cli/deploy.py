@@ -18,8 +18,10 @@ from typing import Annotated, Any
 
 import typer
 
-from damn.cli.common import G, app, client_settings, fail, parse_params, run_async, settings
+from damn.cli.common import G, app, client_settings, fail, parse_params, run_async
 from damn.topics import Topics
+
+HOST_HELP = "Supervisor host (default: the one running here, else localhost)."
 
 
 def _load(path: Path) -> Any:
@@ -77,12 +79,21 @@ def up(
     status_every: Annotated[
         float, typer.Option(help="Print the status table every N seconds (0: never).")
     ] = 10.0,
+    group: Annotated[
+        str | None,
+        typer.Option(help="Run every process that is in no group as a node of this group."),
+    ] = None,
 ) -> None:
     """Start and supervise a deployment until Ctrl-C or `damn down`."""
-    from damn.deploy import project_root
+    from damn.deploy import DeploymentError, project_root
     from damn.deploy.supervisor import Supervisor, read_run_file, write_run_file
 
     dep = _load(deployment)
+    if group is not None:
+        try:
+            dep = dep.grouped(group)
+        except DeploymentError as e:
+            fail(str(e))
     if host not in dep.hosts:
         fail(f"--host {host!r} is not in the deployment's hosts ({sorted(dep.hosts)})")
     running = read_run_file(dep.namespace)
@@ -129,13 +140,15 @@ def up(
     run_async(main)
 
 
-def _ctl(request: dict[str, Any], host: str = "localhost", timeout: float = 30.0) -> dict[str, Any]:
+def _ctl(request: dict[str, Any], host: str | None = None, timeout: float = 30.0) -> dict[str, Any]:
+    """Send ``request`` to the supervisor of ``host`` (default: the one running on this
+    machine, else ``localhost``)."""
     from damn.deploy.supervisor import control, read_run_file
 
     st = client_settings()
-    info = read_run_file(G.ns)
-    if info is not None and not (settings().connect or os.environ.get("DAMN_ZENOH")):
-        host = info.get("host", host)
+    if host is None:
+        info = read_run_file(G.ns)
+        host = str(info.get("host", "localhost")) if info is not None else "localhost"
 
     async def main() -> dict[str, Any]:
         return await control(st, G.ns, host, request, timeout=timeout)
@@ -152,7 +165,7 @@ def _ctl(request: dict[str, Any], host: str = "localhost", timeout: float = 30.0
 @app.command()
 def ps(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
-    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+    host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None,
 ) -> None:
     """The processes of a running deployment: role, name, host, pid, uptime, restarts, vote age."""
     rows = _ctl({"op": "ps"}, host)["rows"]
@@ -165,7 +178,7 @@ def ps(
 
 
 @app.command()
-def down(host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost") -> None:
+def down(host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None) -> None:
     """Stop a running deployment (every process, then the supervisor)."""
     _ctl({"op": "down"}, host)
     typer.echo("stopping")
@@ -175,7 +188,7 @@ def down(host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhos
 def logs(
     name: Annotated[str, typer.Argument(help="Process name.")],
     lines: Annotated[int, typer.Option("--lines", "-n", help="How many lines.")] = 100,
-    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+    host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None,
 ) -> None:
     """The last lines of one process's log."""
     typer.echo(_ctl({"op": "logs", "name": name, "lines": lines}, host)["text"])
@@ -184,7 +197,7 @@ def logs(
 @app.command()
 def start(
     name: Annotated[str, typer.Argument(help="Process name (from the deployment).")],
-    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+    host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None,
 ) -> None:
     """Start one process of the running deployment."""
     r = _ctl({"op": "start", "name": name}, host)
@@ -194,7 +207,7 @@ def start(
 @app.command()
 def stop(
     name: Annotated[str, typer.Argument(help="Process name.")],
-    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+    host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None,
 ) -> None:
     """Stop one process of the running deployment (it stays stopped)."""
     r = _ctl({"op": "stop", "name": name}, host)
@@ -216,7 +229,7 @@ def swap(
         float, typer.Option(help="Seconds for the new one to be counted, else it is stopped.")
     ] = 20.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
-    host: Annotated[str, typer.Option(help="Supervisor host.")] = "localhost",
+    host: Annotated[str | None, typer.Option(help=HOST_HELP)] = None,
 ) -> None:
     """Replace a running behavior, arbiter or bridge atomically: the new one works before the
     old one goes."""

@@ -17,6 +17,7 @@ from typing import Annotated, Any
 import typer
 
 from damn.cli.common import G, app, fail, parse_params, run_async, settings
+from damn.extras import require
 
 
 @app.command()
@@ -44,6 +45,17 @@ def run(
         fail(str(e))
     code = run_node(node, settings(), sim_time=sim_time or None)
     raise typer.Exit(code)
+
+
+@app.command(hidden=True)
+def group(
+    name: Annotated[str, typer.Argument(help="The group's name (from the deployment file).")],
+) -> None:
+    """Run a group process: several nodes on one Zenoh session, started by the
+    supervisor through stdin (see damn.group)."""
+    from damn.group import run_group
+
+    raise typer.Exit(run_group(name, settings()))
 
 
 @app.command()
@@ -120,8 +132,12 @@ def demo(
         "deployments/demo.toml"
     ),
     show_logs: Annotated[bool, typer.Option(help="Stream every process's output.")] = False,
+    group: Annotated[
+        str | None, typer.Option(help="Run every node in this one group process.")
+    ] = None,
 ) -> None:
     """The simulated mission: simulator, behaviors, arbiters and bridge as processes over Zenoh."""
+    require("viz", "the demo's pictures")  # before the mission, not after it
     from damn.demo import run_demo
     from damn.deploy import DeploymentError
     from damn.sim.world import ScenarioError
@@ -143,6 +159,7 @@ def demo(
             out_dir=out,
             echo_logs=show_logs,
             out=None if (headless or as_json) else sys.stdout,
+            group=group,
         )
 
     try:
@@ -165,8 +182,11 @@ def demo(
         "path_length_m",
         "path_ratio",
         "sign_flips",
+        "recoveries",
     ):
         typer.echo(f"  {k:<18} {summary[k]}")
+    if len(summary["modes"]) > 1:
+        typer.echo(f"  {'modes':<18} {' -> '.join(summary['modes'])}")
     if "route_seen" in summary:  # the camera head: the arbiter's, a fixed forward one, a sweep
         seen, at, area = (summary[k] for k in ("route_seen", "obstacles_seen_at_m", "area_seen_m2"))
         typer.echo("  camera             route seen ahead / obstacles first seen at / area")
@@ -193,6 +213,7 @@ def bench_nav(
     ),
 ) -> None:
     """Navigation benchmark: fusion vs priority vs averaging over seeded scenarios."""
+    require("viz", "the benchmark's plots")
     import importlib
 
     from damn.deploy import add_project_paths

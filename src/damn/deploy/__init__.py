@@ -4,8 +4,9 @@ supervisor that runs it.
 - :mod:`damn.deploy.spec` — the deployment file: schema (pydantic), ``[vars]``,
   loading with errors that name the field.
 - :mod:`damn.deploy.check` — wiring checks from the nodes' declarations; ``validate``.
-- :mod:`damn.deploy.supervisor` — ``damn up``: the hub router, children, restarts,
+- :mod:`damn.deploy.supervisor` — ``damn up``: the host's router, children, restarts,
   control queries, e-stop memory.
+- :mod:`damn.deploy.router` — the host's Zenoh router as a supervised process.
 - :mod:`damn.deploy.reload` — ``damn up --reload``: swap a behavior when its file changes.
 - :mod:`damn.deploy.doctor` — ``damn doctor``: contradicting settings, hosts' clocks.
 """

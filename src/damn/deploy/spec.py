@@ -21,6 +21,7 @@ A deployment is a TOML file (read with :mod:`tomllib`, validated by pydantic)::
     entry = "behaviors.avoid:AvoidObstacles"
     params = { rate_hz = 10 }
     restart = "on-failure"
+    group = "perception"            # optional: nodes of one group share one OS process
 
     [modes]                         # optional: the mode manager's tables
     initial = "road"
@@ -57,26 +58,55 @@ from damn.modes import ModesSpec
 from damn.settings import ZenohSettings
 from damn.topics import check_name
 
+# Link settings of a deployment's sessions unless [zenoh] says otherwise (docs/reliability.md):
+# a link to a host that went away is dropped after 1 s, and a lost router is retried every
+# 0.25 s (at 0.5 s, driving resumed 0.65-0.88 s after a heal: too near the 1 s asked for).
+DEFAULT_LEASE_S = 1.0
+DEFAULT_CONNECT_RETRY_S = 0.25
+ROUTER_NAME = "router"  # with a [hub], the process name of each host's router
+
 
 class DeploymentError(ValueError):
     """A deployment file that must not be started; the message names the field."""
 
 
 class HostSpec(BaseModel):
-    """A machine of the deployment."""
+    """A machine of the deployment.
+
+    With a ``[hub]``, every host's supervisor runs a Zenoh router listening on
+    ``address:router_port`` (the hub host's is the hub, on ``hub.port``); the host's
+    own processes and commands are clients of it, and the routers join the hub.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     address: str = "127.0.0.1"
+    router_port: int = Field(default=0, ge=0, le=65535)  # 0: a free port, chosen at start
 
 
 class HubSpec(BaseModel):
-    """The Zenoh router that ``damn up`` runs in-process on one host."""
+    """The Zenoh router that every other host's router joins (run by ``damn up`` in-process)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     host: str = "localhost"
     port: int = Field(default=0, ge=0, le=65535)
+
+
+class SecuritySpec(BaseModel):
+    """``[security]``: who may join the deployment's Zenoh network and publish what.
+
+    ``secret_file`` (relative to the deployment file; the same file on every host)
+    turns on Zenoh user/password authentication: every session's user is its process
+    name (``router@<host>``, ``supervisor@<host>``, ``cli@<host>`` for local commands),
+    its password the HMAC-SHA256 of that name under the secret; each router accepts
+    only its users and refuses the puts they may not make
+    (:mod:`damn.deploy.security`).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    secret_file: Path
 
 
 class ProcessSpec(BaseModel):
@@ -96,11 +126,19 @@ class ProcessSpec(BaseModel):
     )
     env: dict[str, str] = Field(default_factory=dict)
     enabled: StrictBool = True
+    group: str | None = Field(
+        None, description="run in this group's process (one OS process, one Zenoh session)"
+    )
 
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
         return check_name(v, "process name")
+
+    @field_validator("group")
+    @classmethod
+    def _group(cls, v: str | None) -> str | None:
+        return None if v is None else check_name(v, "group name")
 
     @field_validator("entry")
     @classmethod
@@ -123,6 +161,7 @@ class Deployment(BaseModel):
     hosts: dict[str, HostSpec] = Field(default_factory=lambda: {"localhost": HostSpec()})
     process: list[ProcessSpec]
     modes: ModesSpec | None = None
+    security: SecuritySpec | None = None
 
     @field_validator("namespace")
     @classmethod
@@ -135,14 +174,70 @@ class Deployment(BaseModel):
         for i, p in enumerate(self.process):
             if p.name in seen:
                 raise ValueError(f"process[{i}].name: duplicate name {p.name!r}")
+            if p.name == ROUTER_NAME and self.hub is not None:
+                raise ValueError(
+                    f"process[{i}].name: {p.name!r} is reserved for the host's Zenoh router"
+                )
             seen.add(p.name)
             if p.host not in self.hosts:
                 raise ValueError(
                     f"process[{i}].host: unknown host {p.host!r} (hosts: {sorted(self.hosts)})"
                 )
+        group_hosts: dict[str, str] = {}
+        for i, p in enumerate(self.process):
+            if p.group is None:
+                continue
+            if p.group in seen or (p.group == ROUTER_NAME and self.hub is not None):
+                raise ValueError(
+                    f"process[{i}].group: {p.group!r} is a process name: a group needs its own"
+                )
+            host = group_hosts.setdefault(p.group, p.host)
+            if host != p.host:
+                raise ValueError(
+                    f"process[{i}].group: group {p.group!r} runs on host {host!r}, "
+                    f"not {p.host!r} (one group is one process)"
+                )
+            if p.env:
+                raise ValueError(
+                    f"process[{i}].env: a process of group {p.group!r} shares the group's "
+                    "environment (leave env out, or the process out of the group)"
+                )
         if self.hub is not None and self.hub.host not in self.hosts:
             raise ValueError(f"hub.host: unknown host {self.hub.host!r}")
+        if self.security is not None:
+            if self.hub is None:
+                raise ValueError("security: needs a [hub] (each host's router checks its users)")
+            for i, p in enumerate(self.process):
+                if ":" in p.name:  # a Zenoh dictionary line is user:password
+                    raise ValueError(f"process[{i}].name: no ':' with [security] ({p.name!r})")
+                if p.group is not None and ":" in p.group:
+                    raise ValueError(f"process[{i}].group: no ':' with [security] ({p.group!r})")
+            for h in self.hosts:
+                if ":" in h:
+                    raise ValueError(f"hosts.{h}: no ':' in a host name with [security]")
         return self
+
+    @property
+    def lease_s(self) -> float:
+        """The Zenoh lease of every session ``damn up`` opens (``zenoh.lease_s``, else 1 s)."""
+        return self.zenoh.lease_s if self.zenoh.lease_s is not None else DEFAULT_LEASE_S
+
+    def grouped(self, group: str) -> Deployment:
+        """This deployment with every process that is in no group put in ``group``
+        (``damn up --group``), except those that set ``env`` (they keep their own)."""
+        procs = [
+            p if p.group is not None or p.env else p.model_copy(update={"group": group})
+            for p in self.process
+        ]
+        data = {**self.model_dump(), "process": [p.model_dump() for p in procs]}
+        try:
+            return Deployment.model_validate(data)
+        except ValidationError as e:
+            raise DeploymentError(_format_errors(f"--group {group}", e, data)) from None
+
+    def groups_on(self, host: str) -> list[str]:
+        """The groups of host ``host``, in the order of their first process."""
+        return list(dict.fromkeys(p.group for p in self.processes_on(host) if p.group))
 
     def processes_on(self, host: str) -> list[ProcessSpec]:
         return [p for p in self.process if p.host == host and p.enabled]
@@ -233,15 +328,18 @@ def parse_deployment(
     data = {k: v for k, v in data.items() if k != "vars"}
     data = substitute(data, variables)
     procs = data.get("process")
-    if isinstance(data.get("modes"), dict) and isinstance(procs, list):
-        if not any(isinstance(p, dict) and p.get("entry") == MODE_MANAGER for p in procs):
-            data = {
-                **data,
-                "process": [
-                    *procs,
-                    {"name": "modes", "entry": MODE_MANAGER, "params": {"modes": data["modes"]}},
-                ],
-            }
+    if (
+        isinstance(data.get("modes"), dict)
+        and isinstance(procs, list)
+        and not any(isinstance(p, dict) and p.get("entry") == MODE_MANAGER for p in procs)
+    ):
+        data = {
+            **data,
+            "process": [
+                *procs,
+                {"name": "modes", "entry": MODE_MANAGER, "params": {"modes": data["modes"]}},
+            ],
+        }
     try:
         return Deployment.model_validate(data)
     except ValidationError as e:
@@ -261,7 +359,13 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
         raise DeploymentError(f"{p}: not UTF-8 text (byte {e.start}): {e.reason}") from None
     except tomllib.TOMLDecodeError as e:
         raise DeploymentError(f"{p}: not valid TOML: {e}") from None
-    return parse_deployment(data, str(p), overrides)
+    dep = parse_deployment(data, str(p), overrides)
+    if dep.security is not None and not dep.security.secret_file.is_absolute():
+        secret = (p.parent / dep.security.secret_file).resolve()
+        dep = dep.model_copy(
+            update={"security": dep.security.model_copy(update={"secret_file": secret})}
+        )
+    return dep
 
 
 def project_root(deployment_path: Path) -> Path:

@@ -3,12 +3,20 @@
 One supervisor per host starts that host's processes of a deployment, each as a
 direct child in its own process group (so nothing is orphaned: PID 1 here does
 not reap), restarts them by policy with exponential backoff, streams their
-output prefixed by name and keeps one log file per process. The supervisor on
-the hub host also runs the deployment's Zenoh router in-process.
+output prefixed by name and keeps one log file per process. With a hub, its
+first child is the host's Zenoh router (``damn.deploy.router``; the hub host's
+is the deployment's hub, which the other routers join), and every other child,
+and the supervisor itself, is a client of it.
 
 Children are started with fork+exec (``asyncio.create_subprocess_exec``): no
 Python code runs in the child before ``exec``, so the supervisor's open Zenoh
 session is never duplicated into a child.
+
+Processes of one ``group`` (in the deployment file) run as nodes of one group
+process (:mod:`damn.group`): the supervisor starts that process once, then each
+node through its stdin, and reads each node's end from its stdout. Each node keeps
+its row in ``damn ps`` (its name, role, state, restarts, health; the group's pid),
+restarts by its own policy, and a swap moves it out to a process of its own.
 
 Control: the supervisor answers queries on ``damn/<ns>/agent/<host>/ctl`` with
 JSON (``{"op": "ps" | "stop" | "start" | "swap" | "logs" | "down", ...}``);
@@ -31,13 +39,18 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from damn.bus import Bus
-from damn.deploy.spec import Deployment, ProcessSpec
+from damn.deploy import router, security
+from damn.deploy.spec import DEFAULT_CONNECT_RETRY_S, Deployment, ProcessSpec
 from damn.gate import ENV_STANDBY
+from damn.group import EVENT
 from damn.messages import ArbiterReport, EStop, Handover, NodeStatus, encode
 from damn.node import load_entry
-from damn.settings import ZenohSettings
+from damn.settings import AuthSettings, ZenohSettings
 from damn.topics import Topics
 from damn.transport import Transport, open_zenoh
+
+ROUTER_WAIT_S = 30.0
+"""How long a host's processes (and ``damn up``) wait for the host's router to come up."""
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -51,13 +64,72 @@ def ctl_key(topics: Topics, host: str) -> str:
     return f"{topics.prefix}/agent/{host}/ctl"
 
 
+class MemberProc:
+    """A node of a group process, as the supervisor sees it: ``pid`` is the group's,
+    ``returncode`` is set once the node ended (or the group process did)."""
+
+    def __init__(self, group: GroupProc, name: str) -> None:
+        self.group = group
+        self.name = name
+        self.pid = group.proc.pid
+        self.returncode: int | None = None
+        self._ended = asyncio.Event()
+
+    def ended(self, code: int) -> None:
+        if self.returncode is None:
+            self.returncode = code
+            self._ended.set()
+
+    async def wait(self) -> int:
+        await self._ended.wait()
+        assert self.returncode is not None
+        return self.returncode
+
+
+@dataclass
+class GroupProc:
+    """One group process and its running nodes."""
+
+    name: str
+    proc: asyncio.subprocess.Process
+    log_path: Path
+    members: dict[str, MemberProc] = field(default_factory=dict)
+    readers: list[asyncio.Task[None]] = field(default_factory=list)
+
+    def event(self, line: str) -> None:
+        """One event line of the group process (``exited``: that node ended)."""
+        try:
+            ev = json.loads(line)
+            kind, name = ev["event"], ev["name"]
+        except (ValueError, KeyError, TypeError):
+            return
+        if kind == "exited" and name in self.members:
+            self.members.pop(name).ended(int(ev.get("code", 1)))
+
+    def send(self, request: dict[str, Any]) -> bool:
+        stdin = self.proc.stdin
+        if stdin is None or stdin.is_closing() or self.proc.returncode is not None:
+            return False
+        stdin.write((json.dumps(request) + "\n").encode())
+        return True
+
+    def lost(self, code: int) -> None:
+        """The group process ended: so did every node still in it."""
+        for m in list(self.members.values()):
+            m.ended(code)
+        self.members.clear()
+
+
+Proc = asyncio.subprocess.Process | MemberProc
+
+
 @dataclass
 class Child:
     """One supervised process (a process slot: restarts reuse it)."""
 
     spec: ProcessSpec
     role: str
-    proc: asyncio.subprocess.Process | None = None
+    proc: Proc | None = None
     started: float = 0.0
     restarts: int = 0  # since the last healthy period: what max_restarts limits
     restarts_total: int = 0
@@ -98,6 +170,7 @@ class Supervisor:
         self.transport: Transport | None = None
         self.bus: Bus | None = None
         self.hub_endpoint: str | None = None
+        self.router_endpoint: str | None = None  # this host's router (with a hub)
         self._hub_port = hub_port
         self._stopping = False
         self._done = asyncio.Event()
@@ -107,10 +180,14 @@ class Supervisor:
         self._bg: list[asyncio.Task[Any]] = []
         self.on_line: Callable[[str, str], None] | None = None
         self.events: list[str] = []  # what the supervisor said (restarts, swaps, ...)
-        self._inflight: set[asyncio.subprocess.Process] = (
-            set()
-        )  # started by a swap, not yet adopted
+        self._inflight: set[Proc] = set()  # started by a swap, not yet adopted
         self._swapping: set[str] = set()  # names with a swap in progress
+        self.groups: dict[str, GroupProc] = {}  # running group processes
+        self._group_locks: dict[str, asyncio.Lock] = {}
+        # [security]: the shared secret (read now: a bad file stops `damn up` at once)
+        self.secret = (
+            security.read_secret(dep.security.secret_file) if dep.security is not None else None
+        )
 
     # ------------------------------------------------------------------ zenoh
 
@@ -121,39 +198,141 @@ class Supervisor:
         port = self.dep.hub.port or self._hub_port or 0
         return address, port
 
-    def child_settings(self) -> ZenohSettings:
-        """The Zenoh settings every child of this host gets (in ``DAMN_ZENOH``)."""
+    def _link_settings(self, **update: Any) -> ZenohSettings:
+        """The deployment's ``[zenoh]`` with the lease and reconnect period filled in."""
         base = self.dep.zenoh.model_dump()
-        address = self.dep.hosts[self.host].address
-        if self.hub_endpoint is not None:
-            base["connect"] = [*base["connect"], self.hub_endpoint]
-        if not base["listen"]:
-            base["listen"] = [f"tcp/{address}:0"]
+        base["lease_s"] = self.dep.lease_s
+        if base["connect_retry_s"] is None:
+            base["connect_retry_s"] = DEFAULT_CONNECT_RETRY_S
+        base.update(update)
         return ZenohSettings.model_validate(base)
 
-    def _open_transport(self) -> Transport:
+    def auth_for(self, user: str) -> AuthSettings | None:
+        """With ``[security]``: ``user``'s credentials (its password from the secret)."""
+        if self.secret is None:
+            return None
+        return AuthSettings(user=user, password=security.password(self.secret, user))
+
+    def child_settings(self, user: str | None = None) -> ZenohSettings:
+        """The Zenoh settings every child of this host gets (in ``DAMN_ZENOH``); with
+        ``[security]``, authenticated as ``user`` (default: this host's supervisor).
+
+        With a hub, a child is a client of its own host's router only, so its traffic
+        to the host's other processes never shares a link with another host (a link
+        to an unreachable host stalls the receive threads of the process holding it,
+        docs/reliability.md). Without one, the deployment's ``[zenoh]`` as written.
+        """
+        if self.router_endpoint is not None:
+            return self._link_settings(
+                mode="client",
+                connect=[self.router_endpoint],
+                listen=[],
+                multicast_scouting=False,
+                auth=self.auth_for(user or security.supervisor_user(self.host)),
+                # started while the router comes up (or restarts): wait for it
+                connect_timeout_s=ROUTER_WAIT_S,
+            )
+        base = self.dep.zenoh.model_dump()
+        if not base["listen"]:
+            base["listen"] = [f"tcp/{self.dep.hosts[self.host].address}:0"]
+        return ZenohSettings.model_validate(base)
+
+    def _router_settings(self) -> ZenohSettings | None:
+        """The settings of this host's router (None without a hub); sets the endpoints."""
         hub = self._hub()
-        if hub is not None:
-            address, port = hub
-            if self.dep.hub is not None and self.dep.hub.host == self.host:
-                if port == 0:
-                    port = free_port(address)
-                self.hub_endpoint = f"tcp/{address}:{port}"
-                cfg = self.dep.zenoh.model_dump()
-                cfg.update(mode="router", listen=[self.hub_endpoint])
-                return open_zenoh(ZenohSettings.model_validate(cfg))
-            if port == 0:
+        if hub is None:
+            return None
+        hub_address, hub_port = hub
+        host = self.dep.hosts[self.host]
+        extra_connect = list(self.dep.zenoh.connect)
+        if self.dep.hub is not None and self.dep.hub.host == self.host:
+            if hub_port == 0:
+                hub_port = free_port(hub_address)
+            self.hub_endpoint = f"tcp/{hub_address}:{hub_port}"
+            self.router_endpoint = self.hub_endpoint
+            connect = extra_connect
+        else:
+            if hub_port == 0:
                 raise ValueError("hub.port must be set when the hub runs on another host")
-            self.hub_endpoint = f"tcp/{address}:{port}"
-        return open_zenoh(self.child_settings())
+            self.hub_endpoint = f"tcp/{hub_address}:{hub_port}"
+            port = host.router_port or free_port(host.address)
+            self.router_endpoint = f"tcp/{host.address}:{port}"
+            connect = [self.hub_endpoint, *extra_connect]  # this host's router joins the hub
+        update: dict[str, Any] = {}
+        if self.secret is not None:
+            # Its users' dictionary (0600, in the run folder), its own credentials for the
+            # other routers, and the access-control rules generated from the deployment.
+            me = security.router_user(self.host)
+            run_dir().mkdir(parents=True, exist_ok=True)
+            path = run_dir() / f"{self.dep.namespace}.router@{self.host}.users"
+            path.unlink(missing_ok=True)
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as f:
+                f.write(security.dictionary(self.dep, self.host, self.secret))
+            update["auth"] = AuthSettings(
+                user=me, password=security.password(self.secret, me), dictionary_file=path
+            )
+            pubs = security.publishers(self.dep, self.root)
+            update["extra"] = {
+                **self.dep.zenoh.extra,
+                "access_control": security.access_control(self.dep, self.host, pubs),
+            }
+        return self._link_settings(
+            mode="router",
+            listen=[self.router_endpoint],
+            connect=connect,
+            multicast_scouting=False,
+            **update,
+        )
+
+    async def _start_router(self, settings: ZenohSettings) -> None:
+        """Start this host's router process (:meth:`_wait_router` waits until it
+        accepts connections)."""
+        spec = ProcessSpec(
+            name=router.NAME,
+            entry=router.ENTRY,
+            restart="always",
+            max_restarts=1000,
+            backoff_s=0.1,
+            healthy_s=5.0,
+            env={"DAMN_ZENOH": settings.to_env()},
+        )
+        self.children[spec.name] = Child(spec=spec, role="router")
+        await self.start_child(spec.name)
+
+    async def _wait_router(self, timeout: float = ROUTER_WAIT_S) -> None:
+        """Until this host's router accepts connections; raise if it died or never did."""
+        child = self.children[router.NAME]
+        assert child.proc is not None
+        assert self.router_endpoint is not None
+        address, _, port = self.router_endpoint.removeprefix("tcp/").rpartition(":")
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout
+        while True:
+            try:
+                conn = asyncio.open_connection(address.strip("[]"), int(port))
+                _, writer = await asyncio.wait_for(conn, 0.5)
+                writer.close()
+                return
+            except (OSError, TimeoutError):
+                pass
+            if child.proc.returncode is not None or loop.time() > end:
+                await self._terminate(child.proc)
+                raise RuntimeError(
+                    f"the router of host {self.host!r} did not come up on "
+                    f"{self.router_endpoint}:\n{_tail(child.log_path, 20)}"
+                )
+            await asyncio.sleep(0.05)
 
     # ------------------------------------------------------------------ children
 
-    def env_for(self, spec: ProcessSpec) -> dict[str, str]:
+    def env_for(self, spec: ProcessSpec | None, *, user: str | None = None) -> dict[str, str]:
+        """A child's environment: ``spec``'s process, or (``spec`` None) the group process
+        whose Zenoh user is ``user``."""
         env = dict(os.environ)
         env.update(
             DAMN_SUPERVISOR_PID=str(os.getpid()),  # children end when this process dies
-            DAMN_ZENOH=self.child_settings().to_env(),
+            DAMN_ZENOH=self.child_settings(spec.name if spec else user).to_env(),
             DAMN_NS=self.dep.namespace,
             DAMN_SIM_TIME="1" if self.dep.sim_time else "0",
             PYTHONUNBUFFERED="1",
@@ -163,7 +342,8 @@ class Supervisor:
             paths = [str(self.root), os.getcwd(), os.environ.get("PYTHONPATH", "")]
             env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(p for p in paths if p))
         env.update(self.extra_env)
-        env.update(spec.env)
+        if spec is not None:
+            env.update(spec.env)
         return env
 
     def _role_of(self, spec: ProcessSpec) -> str:
@@ -172,10 +352,66 @@ class Supervisor:
         except ValueError:
             return "?"
 
-    async def _spawn(
-        self, child: Child, extra_env: dict[str, str] | None = None
-    ) -> asyncio.subprocess.Process:
+    async def _group(self, name: str) -> GroupProc:
+        """The running process of group ``name``, started if it is not."""
+        lock = self._group_locks.setdefault(name, asyncio.Lock())
+        async with lock:
+            group = self.groups.get(name)
+            if group is not None and group.proc.returncode is None:
+                return group
+            proc = await asyncio.create_subprocess_exec(
+                *[sys.executable, "-m", "damn.group", name],
+                stdin=asyncio.subprocess.PIPE,
+                stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.STDOUT,
+                env=self.env_for(None, user=name),
+                start_new_session=True,
+                cwd=self.root,
+            )
+            group = GroupProc(name=name, proc=proc, log_path=self.log_dir / f"{name}.log")
+            self.groups[name] = group
+            assert proc.stdout is not None
+            group.readers.append(asyncio.ensure_future(self._pump_group(group, proc.stdout)))
+            self._say(f"group {name}: pid {proc.pid}")
+            return group
+
+    async def _pump_group(self, group: GroupProc, stream: asyncio.StreamReader) -> None:
+        """The group's output to its log (and the console), its events to its members;
+        at its end, every node still in it ended with the group's exit code."""
+        with group.log_path.open("ab") as log:
+            while True:
+                line = await stream.readline()
+                if not line:
+                    break
+                text = line.decode(errors="replace").rstrip()
+                if text.startswith(EVENT):
+                    group.event(text[len(EVENT) :])
+                    continue
+                log.write(line)
+                log.flush()
+                if self.on_line is not None:
+                    self.on_line(group.name, text)
+                elif self.echo is not None:
+                    print(f"{group.name:>14} | {text}", file=self.echo, flush=True)
+        code = await group.proc.wait()
+        if group.members:
+            self._say(f"group {group.name} exited with {code}: {', '.join(group.members)} with it")
+        group.lost(code)
+
+    async def _spawn(self, child: Child, extra_env: dict[str, str] | None = None) -> Proc:
         spec = child.spec
+        if spec.group is not None and not extra_env:
+            group = await self._group(spec.group)
+            member = MemberProc(group, spec.name)
+            group.members[spec.name] = member
+            sent = group.send(
+                {"op": "start", "name": spec.name, "entry": spec.entry, "params": spec.params}
+            )
+            if not sent:
+                group.members.pop(spec.name, None)
+                member.ended(group.proc.returncode or 1)
+            child.log_path = group.log_path
+            return member
         args = [
             sys.executable,
             "-m",
@@ -226,7 +462,9 @@ class Supervisor:
         child.wanted = True
         return child
 
-    async def _terminate(self, proc: asyncio.subprocess.Process, grace: float = 5.0) -> int:
+    async def _terminate(self, proc: Proc, grace: float = 5.0) -> int:
+        if isinstance(proc, MemberProc):
+            return await self._stop_member(proc, grace)
         if proc.returncode is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGTERM)
@@ -241,6 +479,21 @@ class Supervisor:
             os.killpg(proc.pid, signal.SIGKILL)
         return proc.returncode if proc.returncode is not None else -1
 
+    async def _stop_member(self, member: MemberProc, grace: float) -> int:
+        """End one node of a group (its teardown runs in the group process); a node
+        that does not end within ``grace`` takes its group down with it."""
+        if member.returncode is None and member.group.send({"op": "stop", "name": member.name}):
+            try:
+                return await asyncio.wait_for(member.wait(), grace)
+            except TimeoutError:
+                self._say(
+                    f"{member.name} did not stop within {grace:g}s: "
+                    f"ending its group {member.group.name}"
+                )
+                await self._terminate(member.group.proc)
+        member.ended(-1)
+        return await member.wait()
+
     async def stop_child(self, name: str) -> int | None:
         child = self.children[name]
         child.wanted = False
@@ -254,18 +507,31 @@ class Supervisor:
     # ------------------------------------------------------------------ main loop
 
     async def start(self) -> None:
-        """Open Zenoh (running the hub if it is on this host) and start every process."""
+        """Start this host's router (with a hub), join the bus, start every process."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.transport = self._open_transport()
+        router_settings = self._router_settings()
+        try:
+            if router_settings is not None:
+                # The router first: started after it, the processes do not compete with
+                # it for the CPU, and the run file (written once start() returns) comes
+                # early (started beside it, 20 interpreters delayed it to 7-9 s).
+                await self._start_router(router_settings)
+                await self._wait_router()
+            self.transport = open_zenoh(self.child_settings())
+            for spec in self.dep.processes_on(self.host):
+                self.children[spec.name] = Child(spec=spec, role="?")
+                await self.start_child(spec.name)
+            for child in self.children.values():
+                if child.role == "?":
+                    child.role = self._role_of(child.spec)
+        except BaseException:
+            await self.shutdown()  # nothing started stays behind
+            raise
         self.bus = Bus(self.transport)
         self.transport.queryable(ctl_key(self.topics, self.host), self._control)
         self._bg.append(asyncio.ensure_future(self._watch_reports()))
         self._bg.append(asyncio.ensure_future(self._watch_health()))
         self._bg.append(asyncio.ensure_future(self._hold_estop()))
-        for spec in self.dep.processes_on(self.host):
-            self.children[spec.name] = Child(spec=spec, role=self._role_of(spec))
-        for name in self.children:
-            await self.start_child(name)
         self._bg.append(asyncio.ensure_future(self._monitor()))
 
     async def _monitor(self) -> None:
@@ -277,13 +543,17 @@ class Supervisor:
                     if child.state == "restarting" and now >= child.next_start:
                         await self.start_child(child.spec.name)
                     continue
-                if proc.returncode is None and child.restarts and child.state == "running":
-                    if now - child.started >= child.spec.healthy_s:
-                        self._say(
-                            f"{child.spec.name} healthy for {child.spec.healthy_s:g}s: "
-                            f"restart count reset (was {child.restarts})"
-                        )
-                        child.restarts = 0
+                if (
+                    proc.returncode is None
+                    and child.restarts
+                    and child.state == "running"
+                    and now - child.started >= child.spec.healthy_s
+                ):
+                    self._say(
+                        f"{child.spec.name} healthy for {child.spec.healthy_s:g}s: "
+                        f"restart count reset (was {child.restarts})"
+                    )
+                    child.restarts = 0
                 if proc.returncode is None or child.state != "running":
                     continue
                 child.exit_code = proc.returncode
@@ -329,14 +599,15 @@ class Supervisor:
             statuses = await self.bus.query(
                 f"{self.topics.prefix}/node/*/*", NodeStatus, timeout=1.0
             )
-            pids = {c.pid: c.spec.name for c in self.children.values() if c.pid is not None}
+            mine = {(c.pid, c.spec.name) for c in self.children.values() if c.pid is not None}
             for st in statuses:
-                if pids.get(st.pid) == st.name:
+                if (st.pid, st.name) in mine:
                     self.health[st.name] = st.info.get("health", "ok")
 
     async def _hold_estop(self) -> None:
         """Remember the latest e-stop and answer it on ``estop/state`` for late bridges."""
-        assert self.bus is not None and self.transport is not None
+        assert self.bus is not None
+        assert self.transport is not None
         sub = self.bus.subscribe(self.topics.estop, EStop)
         latest: list[bytes] = []
         self.transport.queryable(
@@ -368,6 +639,7 @@ class Supervisor:
                     "last_vote_age_s": self.vote_ages.get(child.spec.name),
                     "health": self.health.get(child.spec.name, "-") if child.pid else "-",
                     "log": str(child.log_path) if child.log_path else None,
+                    "group": child.spec.group,
                 }
             )
         return rows
@@ -425,7 +697,11 @@ class Supervisor:
             new_params = dict(params)
         else:
             new_params = {**old.spec.params, **params}
-        spec = old.spec.model_copy(update={"entry": entry or old.spec.entry, "params": new_params})
+        # A node of a group moves out to a process of its own: the replacement is a new
+        # instance (host:pid), which the arbiters and bridges hand over to.
+        spec = old.spec.model_copy(
+            update={"entry": entry or old.spec.entry, "params": new_params, "group": None}
+        )
         try:
             load_entry(spec.entry, self.root)
         except Exception as e:  # a broken module (SyntaxError...) must not reach a child
@@ -555,15 +831,30 @@ class Supervisor:
         self._stopping = True
         for task in self._bg:
             task.cancel()
-        procs = [c.proc for c in self.children.values() if c.proc is not None]
+        last = self.children.get(router.NAME)  # the bus goes last: others stop through it
+        procs: list[Proc] = [
+            c.proc
+            for c in self.children.values()
+            if isinstance(c.proc, asyncio.subprocess.Process) and c is not last
+        ]
         procs += list(self._inflight)
+        procs += [g.proc for g in self.groups.values()]  # each ends its nodes, bridges last
         for c in self.children.values():
             c.wanted = False
         await asyncio.gather(*(self._terminate(p) for p in procs), return_exceptions=True)
+        if self.transport is not None:
+            self.transport.close()
+            self.transport = None
+        if last is not None and last.proc is not None:
+            await self._terminate(last.proc)
         for c in self.children.values():
             if c.state == "running":
                 c.state = "stopped"
             for r in c.readers:
+                with contextlib.suppress(asyncio.CancelledError, TimeoutError):
+                    await asyncio.wait_for(r, 2)
+        for g in self.groups.values():
+            for r in g.readers:
                 with contextlib.suppress(asyncio.CancelledError, TimeoutError):
                     await asyncio.wait_for(r, 2)
         if self.transport is not None:
@@ -574,16 +865,18 @@ class Supervisor:
 def format_ps(rows: list[dict[str, Any]]) -> str:
     """The status table of ``damn ps`` and ``damn up``, one process a line."""
     w = max([4, *(len(str(r["name"])) for r in rows)])
+    g = max([5, *(len(str(r.get("group") or "-")) for r in rows)])
     lines = [
-        f"{'NAME':<{w}} {'ROLE':<9} {'HOST':<10} {'PID':>7} {'STATE':<10} {'UPTIME':>7} "
-        f"{'RESTARTS':>8} {'VOTE AGE':>8} HEALTH"
+        f"{'NAME':<{w}} {'ROLE':<9} {'HOST':<10} {'PID':>7} {'GROUP':<{g}} {'STATE':<10} "
+        f"{'UPTIME':>7} {'RESTARTS':>8} {'VOTE AGE':>8} HEALTH"
     ]
     for r in rows:
         up_s = f"{r['uptime_s']:.0f}s" if r["uptime_s"] is not None else "-"
         age = f"{r['last_vote_age_s']:.2f}s" if r["last_vote_age_s"] is not None else "-"
         lines.append(
             f"{r['name']:<{w}} {r['role']:<9} {r['host']:<10} {r['pid'] or '-':>7} "
-            f"{r['state']:<10} {up_s:>7} {r['restarts']:>8} {age:>8} {r.get('health', '-')}"
+            f"{r.get('group') or '-':<{g}} {r['state']:<10} {up_s:>7} {r['restarts']:>8} "
+            f"{age:>8} {r.get('health', '-')}"
         )
     return "\n".join(lines)
 
@@ -598,18 +891,25 @@ def write_run_file(sup: Supervisor, deployment_path: str) -> Path:
     d = run_dir()
     d.mkdir(parents=True, exist_ok=True)
     path = d / f"{sup.dep.namespace}.json"
-    path.write_text(
-        json.dumps(
-            {
-                "namespace": sup.dep.namespace,
-                "host": sup.host,
-                "hub": sup.hub_endpoint,
-                "pid": os.getpid(),
-                "deployment": deployment_path,
-                "settings": json.loads(sup.child_settings().to_env()),
-            }
+    path.unlink(missing_ok=True)
+    # 0600: with [security] it holds the credentials of local commands (cli@<host>).
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(
+            json.dumps(
+                {
+                    "namespace": sup.dep.namespace,
+                    "host": sup.host,
+                    "hub": sup.hub_endpoint,
+                    "router": sup.router_endpoint,  # this host's router: local commands connect here
+                    "pid": os.getpid(),
+                    "deployment": deployment_path,
+                    "settings": json.loads(
+                        sup.child_settings(security.cli_user(sup.host)).to_env()
+                    ),
+                }
+            )
         )
-    )
     return path
 
 

@@ -10,7 +10,13 @@ See :mod:`damn.sim.world` for frames and units.
 - :mod:`damn.sim.node`: the simulator process on the bus.
 """
 
-from damn.sim.generate import SCENARIO_KINDS, ScenarioKind, free_path_exists, generate_scenario
+from damn.sim.generate import (
+    HARD_KINDS,
+    SCENARIO_KINDS,
+    ScenarioKind,
+    free_path_exists,
+    generate_scenario,
+)
 from damn.sim.render import render_trajectory_png
 from damn.sim.scenario import (
     CircleObstacle,
@@ -29,6 +35,7 @@ from damn.sim.scenario import (
 from damn.sim.world import ObstacleMap, RangeScan, VehicleState, World, obstacle_points
 
 __all__ = [
+    "HARD_KINDS",
     "SCENARIO_KINDS",
     "CircleObstacle",
     "ObstacleMap",

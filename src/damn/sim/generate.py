@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from damn.sim.scenario import _TWO_PI, CircleObstacle, PolygonObstacle, Pose, Road, Scenario
 
 __all__ = [
+    "HARD_KINDS",
     "SCENARIO_KINDS",
     "ScenarioKind",
     "free_path_exists",
@@ -28,8 +29,12 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 ScenarioKind = Literal["clutter", "corridor", "u_trap", "road", "narrow_gap"]
-#: The kinds accepted by :func:`generate_scenario`.
+#: The kinds of the navigation benchmark's main suite, accepted by :func:`generate_scenario`.
 SCENARIO_KINDS: Final[tuple[str, ...]] = get_args(ScenarioKind)
+HardKind = Literal["dead_end", "tight_gap"]
+#: Harder kinds, also accepted by :func:`generate_scenario`: a car-like vehicle (turning
+#: radius 2 m) gets out of them only by reversing.
+HARD_KINDS: Final[tuple[str, ...]] = get_args(HardKind)
 
 
 def free_path_exists(scenario: Scenario, resolution: float = 0.15, margin: float = 0.0) -> bool:
@@ -320,17 +325,80 @@ def _gen_narrow_gap(rng: np.random.Generator, seed: int) -> Scenario:
     )
 
 
+def _gen_dead_end(rng: np.random.Generator, seed: int) -> Scenario:
+    """The vehicle starts inside a blind pocket narrower than its turning circle, facing
+    its closed end; the goal is behind it, off to one side."""
+    width = float(rng.uniform(2.4, 3.2))  # inner width (m): a U-turn needs > 4.7 m
+    depth = float(rng.uniform(4.0, 6.0))  # from the opening to the closed end (m)
+    ahead = float(rng.uniform(1.5, 2.5))  # start to the closed end (m)
+    thick = 0.4
+    x1 = ahead  # closed end
+    x0 = ahead - depth  # opening
+    h = 0.5 * width
+    polygons = [
+        _box(x1, -h - thick, x1 + thick, h + thick),
+        _box(x0, h, x1, h + thick),
+        _box(x0, -h - thick, x1, -h),
+    ]
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    goal = (x0 - float(rng.uniform(6.0, 10.0)), side * float(rng.uniform(2.0, 5.0)))
+    keep = [(0.0, 0.0, 2.0), (goal[0], goal[1], 1.5), (0.5 * (x0 + x1), 0.0, 0.5 * depth + h + 2)]
+    circles: list[CircleObstacle] = []
+    for _ in range(int(rng.integers(0, 4))):
+        r = float(rng.uniform(0.3, 0.7))
+        px, py = float(rng.uniform(goal[0] - 2.0, x1 + 3.0)), float(rng.uniform(-9.0, 9.0))
+        if _far_from(px, py, r, keep):
+            circles.append(CircleObstacle(x=px, y=py, radius=r))
+    return Scenario(
+        name=f"dead_end_{seed}",
+        description="A blind pocket narrower than the turning circle, the goal behind it.",
+        bounds=(goal[0] - 4.0, -10.0, x1 + 4.0, 10.0),
+        start=Pose(x=0.0, y=0.0, theta=float(rng.uniform(-0.15, 0.15))),
+        goal=goal,
+        circles=circles,
+        polygons=polygons,
+    )
+
+
+def _gen_tight_gap(rng: np.random.Generator, seed: int) -> Scenario:
+    """A wall across the way close ahead, its one gap off to the side: too close for the
+    S-turn a 2 m turning radius needs, so the vehicle must back off first."""
+    wx = float(rng.uniform(2.0, 2.8))  # wall (m ahead of the start)
+    thick = 0.4
+    gap = float(rng.uniform(1.5, 1.9))
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    yc = side * float(rng.uniform(3.0, 3.8))  # the gap's centre (m)
+    ymin, ymax = -8.0, 8.0
+    polygons = [
+        _box(wx, ymin - 0.5, wx + thick, yc - 0.5 * gap),
+        _box(wx, yc + 0.5 * gap, wx + thick, ymax + 0.5),
+    ]
+    dist = float(rng.uniform(10.0, 14.0))
+    goal = (dist, float(rng.uniform(-2.0, 2.0)))
+    return Scenario(
+        name=f"tight_gap_{seed}",
+        description="A wall close ahead with one gap off to the side, nearer than an S-turn allows.",
+        bounds=(-6.0, ymin, dist + 3.0, ymax),
+        start=Pose(x=0.0, y=0.0, theta=0.0),
+        goal=goal,
+        polygons=polygons,
+    )
+
+
 _GENERATORS: Final = {
     "clutter": _gen_clutter,
     "corridor": _gen_corridor,
     "u_trap": _gen_u_trap,
     "road": _gen_road,
     "narrow_gap": _gen_narrow_gap,
+    "dead_end": _gen_dead_end,
+    "tight_gap": _gen_tight_gap,
 }
 
 
-def generate_scenario(kind: ScenarioKind | str, seed: int) -> Scenario:
-    """Generate a benchmark scenario of ``kind`` (one of :data:`SCENARIO_KINDS`),
+def generate_scenario(kind: ScenarioKind | HardKind | str, seed: int) -> Scenario:
+    """Generate a benchmark scenario of ``kind`` (one of :data:`SCENARIO_KINDS` or
+    :data:`HARD_KINDS`),
     deterministically from ``seed``.
 
     The vehicle circle is free at start and goal, and :func:`free_path_exists` holds
@@ -340,7 +408,7 @@ def generate_scenario(kind: ScenarioKind | str, seed: int) -> Scenario:
         gen = _GENERATORS[kind]
     except KeyError:
         raise ValueError(
-            f"unknown scenario kind {kind!r}; expected one of {SCENARIO_KINDS}"
+            f"unknown scenario kind {kind!r}; expected one of {SCENARIO_KINDS + HARD_KINDS}"
         ) from None
     rng = np.random.default_rng(seed)
     for _ in range(50):

@@ -25,10 +25,12 @@ look like ordinary dates in recordings.
 from __future__ import annotations
 
 import asyncio
+import collections
 import math
 import time
 from typing import ClassVar
 
+import msgspec
 import numpy as np
 
 from damn.camera import HeadModel
@@ -48,6 +50,40 @@ from damn.messages import (
 from damn.node import Node
 from damn.sim.head import Coverage, SimHead, sweep_pan, world_footprint
 from damn.sim.world import World, load_scenario
+
+MIN_VOTE_GAP_NS = 5_000_000
+"""Two votes of a behavior less than this apart (5 ms simulated) are taken as one (a
+behavior votes to its turn and speed arbiters in one cycle)."""
+
+
+class _Stamp(msgspec.Struct):
+    stamp_ns: int
+
+
+class _VoteStamp(msgspec.Struct):
+    header: _Stamp
+
+
+_VOTE_STAMP = msgspec.msgpack.Decoder(_VoteStamp)
+"""A vote's header stamp, whatever the vote's type (the rest is not decoded)."""
+
+MAX_LATE_STEPS = 2
+"""The simulator catches up at most this many steps when it was itself late."""
+
+
+def pace(start: float, offset: float, now: float, max_late: float) -> tuple[float, float]:
+    """Pacing on the wall clock: the step at ``offset`` (s of wall time after ``start``)
+    is due at ``start + offset``. Returns ``(start, delay)``: how long to wait for it, or
+    how late it is (negative). When it is later than ``max_late`` (the simulator was
+    descheduled), ``start`` moves on so it is just ``max_late`` late: the debt is
+    dropped, not caught up in a burst of steps that would run simulated time ahead of
+    every other process (the real-time factor shows the loss)."""
+    delay = start + offset - now
+    if delay < -max_late:
+        start += -max_late - delay
+        delay = -max_late
+    return start, delay
+
 
 HEAD_DEFAULTS: dict[str, float] = {
     "height": 1.5,
@@ -107,9 +143,17 @@ class SimNode(Node):
             raise ValueError(f"max_hold_s must be > 0 s, got {max_hold_s}")
         self.max_lag_s = max_lag_s
         self.max_hold_s = max_hold_s
-        self.heard_ns = 0  # the newest arbiter report's stamp (simulated ns; 0: none yet)
-        self._gave_up_on = -1  # the report after which waiting timed out (no new one since)
+        # Newest stamp (simulated ns) heard from the arbiters (their reports), from the
+        # bridge (its actuator commands) and from each behavior (its votes' stamps), and
+        # the stamp after which waiting timed out.
+        self.heard: dict[str, int] = {}
+        self._gave_up: dict[str, int] = {}
+        # A behavior's newest vote (``behavior:<name>``) may be its own period old: the period is the shortest of its last gaps between votes
+        # (lateness only lengthens a gap).
+        self._gaps: dict[str, collections.deque[int]] = {}
+        self._pending: DriveCommand | None = None
         self.held_s = 0.0
+        self.late_s = 0.0  # wall time (s) the simulator's own lateness was dropped
         self.real_time_factor = 0.0
         self.scenario = load_scenario(scenario)  # name, TOML path or gen:KIND:SEED
         self.seed = seed
@@ -162,6 +206,9 @@ class SimNode(Node):
             "scenario": self.scenario.name,
             "t": f"{self.world.t:.2f}",
             "speedup": f"{self.speedup:g}",
+            "real_time_factor": f"{self.real_time_factor:.3f}",
+            "held_s": f"{self.held_s:.3f}",
+            "late_s": f"{self.late_s:.3f}",
         }
 
     async def setup(self) -> None:
@@ -176,8 +223,12 @@ class SimNode(Node):
                 t.hw(self.head_name, "cmd"), PanTiltCommand, delivery="latest"
             )
             self._head_pub = self.bus.publisher(t.hw(self.head_name, "state"), HeadState)
-        # The arbiters' reports tell how far behind simulated time the processes are.
+        # The arbiters' reports tell how far behind simulated time the processes are, and
+        # the votes' stamps (their headers only are read) how far each behavior is.
         self._reports = self.bus.subscribe(f"{t.prefix}/report/*", ArbiterReport, delivery="latest")
+        self._votes = self.bus.transport.subscribe(
+            f"{t.prefix}/votes/**", delivery="latest", capacity=4096
+        )
         self.epoch_ns = time.time_ns()
 
     def sim_ns(self) -> int:
@@ -189,9 +240,9 @@ class SimNode(Node):
         the clock and whatever is due (state, scan, status). Returns whether the
         status was published. Never waits; :meth:`run` paces it on the wall clock
         (the navigation benchmark calls it in lockstep)."""
-        fresh = self._cmd.drain()
-        if fresh:
-            cmd = fresh[-1][1]
+        self._take_command()
+        if self._pending is not None:
+            cmd, self._pending = self._pending, None
             self._curvature, self._speed = cmd.curvature, cmd.speed
             self._last_cmd_t = self.world.t
         if self.world.t - self._last_cmd_t > self.cmd_timeout_s:
@@ -210,19 +261,69 @@ class SimNode(Node):
             return True
         return False
 
-    def behind(self) -> bool:
-        """Whether the arbiters fell more than ``max_lag_s`` of simulated time behind
-        (their newest report is that old); never before the first report."""
+    def _take_command(self) -> None:
+        fresh = self._cmd.drain()
+        if fresh:
+            self._pending = fresh[-1][1]
+            self._hear("bridge", self._pending.stamp_ns)
+
+    def _hear(self, source: str, stamp_ns: int) -> None:
+        self.heard[source] = max(self.heard.get(source, 0), stamp_ns)
+
+    def _hear_vote(self, behavior: str, stamp_ns: int) -> None:
+        src = f"behavior:{behavior}"
+        last = self.heard.get(src)
+        if last is not None and stamp_ns - last < MIN_VOTE_GAP_NS:
+            return  # an older vote (reordered), or one of a burst (to another arbiter)
+        if last is not None:
+            self._gaps.setdefault(src, collections.deque(maxlen=20)).append(stamp_ns - last)
+        self.heard[src] = stamp_ns
+
+    def period_ns(self, src: str) -> int | None:
+        """A behavior's vote period (simulated ns), once two of its votes were seen."""
+        gaps = self._gaps.get(src)
+        return min(gaps) if gaps else None
+
+    def lagging(self) -> list[str]:
+        """Who fell more than ``max_lag_s`` of simulated time behind: ``arbiters`` (their
+        newest report is that old), ``bridge`` (its newest actuator command) and
+        ``behavior:<name>`` (its newest vote on any ``votes/*/<name>`` is that much
+        older than its own period); never before the first message from each (for a
+        behavior, before its period is known), nor after waiting for it timed out."""
         for _, rep in self._reports.drain():
-            self.heard_ns = max(self.heard_ns, rep.stamp_ns)
-        if self.max_lag_s is None or not self.heard_ns or self.heard_ns == self._gave_up_on:
-            return False
-        return self.sim_ns() - self.heard_ns > self.max_lag_s * NS
+            self._hear("arbiters", rep.stamp_ns)
+        for key, data in self._votes.inbox.drain():
+            try:
+                stamp = _VOTE_STAMP.decode(data).header.stamp_ns
+            except msgspec.DecodeError:  # not a vote: the arbiters count and refuse it
+                continue
+            self._hear_vote(key.rsplit("/", 2)[-1], stamp)
+        self._take_command()
+        if self.max_lag_s is None:
+            return []
+        now, lag = self.sim_ns(), self.max_lag_s * NS
+        out = []
+        for src, ns in self.heard.items():
+            if ns == self._gave_up.get(src):
+                continue
+            if src.startswith("behavior:"):
+                period = self.period_ns(src)
+                if period is None or now - ns <= lag + period:
+                    continue
+            elif now - ns <= lag:
+                continue
+            out.append(src)
+        return out
+
+    def behind(self) -> bool:
+        """Whether an arbiter or the bridge is behind (see :meth:`lagging`)."""
+        return bool(self.lagging())
 
     async def run(self) -> None:
         """Step the world, paced on the wall clock at ``speedup``; when the other
-        processes fall behind simulated time (a loaded machine), hold the clock until
-        they catch up, as Gazebo's real-time factor drops. A hold lasts at most
+        processes (the arbiters, the vehicle bridge, the behaviors) fall behind
+        simulated time (a loaded machine), hold the clock until they catch up, as Gazebo's real-time
+        factor drops. A hold lasts at most
         ``max_hold_s``: when no newer report comes by then (a dead arbiter), the world
         goes on without waiting until one does (the vehicle stops by itself)."""
         loop = asyncio.get_running_loop()
@@ -231,9 +332,10 @@ class SimNode(Node):
         while True:
             self.tick()
             held = 0.0
-            while self.behind():
+            while lagging := self.lagging():
                 if held >= self.max_hold_s:  # nobody reports any more: go on without them
-                    self._gave_up_on = self.heard_ns
+                    for src in lagging:
+                        self._gave_up[src] = self.heard[src]
                     break
                 await asyncio.sleep(self.dt / self.speedup)
                 held += self.dt / self.speedup
@@ -242,9 +344,10 @@ class SimNode(Node):
                 start += held  # pace on from here: no burst to catch up
             wall = loop.time() - t0
             self.real_time_factor = self.world.t / wall if wall > 0 else 0.0
-            # Pace on the wall clock: step k is due at start + k * dt / speedup.
-            due = start + self.steps * self.dt / self.speedup
-            delay = due - loop.time()
+            step = self.dt / self.speedup
+            new_start, delay = pace(start, self.steps * step, loop.time(), MAX_LATE_STEPS * step)
+            self.late_s += new_start - start
+            start = new_start
             if delay > 0:
                 await asyncio.sleep(delay)
             elif self.steps % 20 == 0:

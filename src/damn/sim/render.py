@@ -9,6 +9,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from damn.extras import extra as needs_extra
 from damn.sim.generate import _offset_polyline
 from damn.sim.scenario import Scenario
 
@@ -49,11 +50,12 @@ def render_trajectory_png(
     start (with heading) and goal (with its tolerance circle). Call it after a run; it
     uses the non-interactive Agg backend and never opens a window.
     """
-    import matplotlib
+    with needs_extra("viz", "trajectory plots"):
+        import matplotlib
 
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Polygon, Rectangle
+        matplotlib.use("Agg")
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle, Polygon, Rectangle
 
     traj = _xy("trajectory_xy", trajectory_xy)
     xmin, ymin, xmax, ymax = scenario.bounds

@@ -177,7 +177,7 @@ class VehicleParams(BaseModel):
     radius: float = Field(default=0.35, gt=0.0)  # collision circle radius (m)
     max_curvature: float = Field(default=0.5, gt=0.0)  # |kappa| limit (1/m)
     max_speed: float = Field(default=1.5, gt=0.0)  # forward speed limit (m/s)
-    max_reverse_speed: float = Field(default=0.0, ge=0.0)  # reverse limit (m/s); 0 = no reverse
+    max_reverse_speed: float = Field(default=0.6, ge=0.0)  # reverse limit (m/s); 0 = no reverse
     max_accel: float = Field(default=1.0, gt=0.0)  # |dv/dt| limit (m/s^2)
     max_curvature_rate: float = Field(default=1.0, gt=0.0)  # |dkappa/dt| limit (1/m/s)
     steer_time_constant: float = Field(default=0.15, ge=0.0)  # first-order curvature lag (s)
@@ -341,13 +341,28 @@ def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
     file stem. Raises :class:`ScenarioError` for malformed TOML or invalid content (the
     message lists each offending field), ``FileNotFoundError`` when nothing is found.
     ``gen:<kind>:<seed>`` generates one with :func:`generate_scenario` instead.
+
+    ``extends = "<name or path>"`` at the top starts from that scenario: a table
+    (``[start]``, ``[vehicle]``, ...) updates the base's key by key, any other key
+    (``goal``, ``[[circles]]``, ...) replaces it; a relative path is taken from the
+    file's directory.
     """
+    data = _scenario_data(path_or_name, ())
+    source = data.pop("_source", str(path_or_name))
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(f"{source}: {exc}") from exc
+
+
+def _scenario_data(path_or_name: str | os.PathLike[str], seen: tuple[Path, ...]) -> dict[str, Any]:
+    """The TOML data of a scenario, ``extends`` resolved; ``_source`` names the file."""
     if isinstance(path_or_name, str) and path_or_name.startswith("gen:"):
         from damn.sim.generate import generate_scenario  # lazily: it imports this module
 
         _, kind, seed = [*path_or_name.split(":"), "0"][:3]
         try:
-            return generate_scenario(kind, int(seed))
+            return generate_scenario(kind, int(seed)).model_dump()
         except ValueError as exc:
             raise ScenarioError(f"{path_or_name}: {exc}") from exc
     if isinstance(path_or_name, str) and not (
@@ -364,10 +379,24 @@ def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
     data.setdefault("name", path.stem)
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ScenarioError(f"{path}: {exc}") from exc
+    base = data.pop("extends", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ScenarioError(f"{path}: extends must be a scenario name or path, got {base!r}")
+        if path.resolve() in seen:
+            raise ScenarioError(f"{path}: extends itself (via {[str(p) for p in seen]})")
+        if base.endswith(".toml") or "/" in base:
+            base = str(path.parent / base)
+        merged = _scenario_data(base, (*seen, path.resolve()))
+        merged.pop("_source", None)
+        for key, value in data.items():
+            old = merged.get(key)
+            merged[key] = (
+                {**old, **value} if isinstance(old, dict) and isinstance(value, dict) else value
+            )
+        data = merged
+    data["_source"] = str(path)
+    return data
 
 
 def _toml_value(v: Any) -> str:

@@ -93,7 +93,7 @@ class Inbox:
                 self._latest[key] = payload
             wake = was_empty
         if wake:
-            try:
+            try:  # noqa: SIM105  hot path (every waking push, on Zenoh's thread): a try is free, contextlib.suppress is an object and two calls
                 self._loop.call_soon_threadsafe(self._wake)
             except RuntimeError:  # loop already closed during shutdown
                 pass
@@ -119,6 +119,24 @@ class Inbox:
             self._waiters = [x for x in self._waiters if not x.done()]
         self._waiters.append(w)
         return w
+
+    @property
+    def pending(self) -> int:
+        """How many samples wait (the bound may be exceeded by one for an instant)."""
+        return self._size()
+
+    def notify(self, waiter: asyncio.Future[None]) -> None:
+        """Complete ``waiter`` at this inbox's next wake-up (on the loop).
+
+        For a consumer that waits on several inboxes (and other events) at once with
+        one future, instead of one task per inbox: check :attr:`pending` first, then
+        register the same future with each. Done futures (completed by another
+        source, or cancelled) are dropped at the next wake or registration, so an
+        idle inbox does not collect them.
+        """
+        if self._waiters:
+            self._waiters = [x for x in self._waiters if not x.done()]
+        self._waiters.append(waiter)
 
     def _pop(self) -> Sample | None:
         if self._delivery == "fifo":
@@ -219,7 +237,7 @@ class Transport(Protocol):
     """What every transport implements. Create it inside a running event loop."""
 
     def publisher(self, key: str, *, kind: Kind = "data") -> RawPublisher:
-        """A publisher for a concrete key; ``command`` is express, real-time priority."""
+        """A publisher for a concrete key; ``command`` has real-time priority."""
         ...
 
     def subscribe(
@@ -230,6 +248,11 @@ class Transport(Protocol):
 
     def declare_token(self, key: str) -> Closeable:
         """Declare a liveliness token; it vanishes on close or process death."""
+        ...
+
+    def declare_keyexpr(self, key: str) -> Closeable:
+        """Declare a concrete key this session receives on a lot (a hint: Zenoh then
+        resolves its routes once, not for every sample); undeclared on close."""
         ...
 
     def watch_liveliness(self, keyexpr: str) -> LivelinessWatch:

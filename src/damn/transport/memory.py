@@ -81,6 +81,11 @@ class _MemPub:
         pass
 
 
+class _Nothing:
+    def close(self) -> None:
+        pass
+
+
 class _Token:
     def __init__(self, network: MemoryNetwork, ident: int) -> None:
         self._network = network
@@ -130,6 +135,10 @@ class MemoryTransport:
         self.network.subs_changed()
         self._owned.append(sub)
         return sub
+
+    def declare_keyexpr(self, key: str) -> Closeable:
+        self._check()
+        return _Nothing()  # a routing hint for Zenoh: nothing to do in memory
 
     def declare_token(self, key: str) -> _Token:
         self._check()

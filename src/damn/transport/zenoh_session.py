@@ -5,14 +5,14 @@ callback on a dedicated thread. Callbacks here do one thing, push into an
 :class:`~damn.transport.base.Inbox`, which wakes the event loop only when it
 goes from empty to non-empty. Nothing here calls Zenoh from inside a Zenoh
 callback. Votes and sensor data use congestion control DROP (a stalled
-subscriber must never block a publisher); commands are express with REAL_TIME
-priority. Zenoh undeclares entities whose Python objects are collected, so this
+subscriber must never block a publisher); commands have REAL_TIME priority. Zenoh undeclares entities whose Python objects are collected, so this
 module keeps a reference to everything it declares until :meth:`close`.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import inspect
 import json
 from collections.abc import Callable
@@ -48,10 +48,8 @@ class _Pub:
         self.put: Callable[[bytes], None] = pub.put  # Zenoh's own method: no wrapper frame
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(zenoh.ZError):
             self._pub.undeclare()
-        except zenoh.ZError:
-            pass
 
 
 class _Sub:
@@ -63,10 +61,8 @@ class _Sub:
     def close(self) -> None:
         self.inbox.close()
         if self._sub is not None:
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 self._sub.undeclare()
-            except zenoh.ZError:
-                pass
             self._sub = None
 
 
@@ -76,10 +72,8 @@ class _Undeclare:
 
     def close(self) -> None:
         if self._entity is not None:
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 self._entity.undeclare()
-            except zenoh.ZError:
-                pass
             self._entity = None
 
 
@@ -118,7 +112,8 @@ class ZenohTransport:
                 key,
                 congestion_control=zenoh.CongestionControl.DROP,
                 priority=zenoh.Priority.REAL_TIME,
-                express=True,
+                # Not express: through a router, express commands were lost (about 1 in
+                # 40 under load, 0 of 500 batched; docs/reliability.md).
             )
         else:
             pub = self._session.declare_publisher(
@@ -136,16 +131,25 @@ class ZenohTransport:
 
         # A DELETE never carries a payload, so the kind (a new Python object per
         # sample) is only read for an empty one: a PUT with a payload pays nothing.
+        # A sample put on a wildcard expression (``cmd/*``) is dropped: damn publishes on
+        # concrete keys only, and Zenoh's access control matches a put's key by inclusion,
+        # so a deny rule on ``cmd/drive`` would not stop a put on ``cmd/*``
+        # (damn.deploy.security).
         if "*" in keyexpr or "$" in keyexpr:
 
             def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: push only
+                key = str(sample.key_expr)
+                if "*" in key:
+                    return
                 data = sample.payload.to_bytes()
                 if data or sample.kind == put_kind:
-                    push(str(sample.key_expr), data)
+                    push(key, data)
 
-        else:  # a concrete key: every sample carries it, no need to build the string
+        else:  # a concrete key: only a wildcard put carries another one
 
             def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: push only
+                if str(sample.key_expr) != keyexpr:
+                    return
                 data = sample.payload.to_bytes()
                 if data or sample.kind == put_kind:
                     push(keyexpr, data)
@@ -160,6 +164,20 @@ class ZenohTransport:
         tok = _Undeclare(self._session.liveliness().declare_token(key))
         self._owned.append(tok)
         return tok
+
+    def declare_keyexpr(self, key: str) -> Closeable:
+        self._check()
+        session = self._session
+        expr = session.declare_keyexpr(key)
+
+        class _Declared:
+            def close(self) -> None:
+                with contextlib.suppress(zenoh.ZError):
+                    session.undeclare(expr)
+
+        handle = _Declared()
+        self._owned.append(handle)
+        return handle
 
     def watch_liveliness(self, keyexpr: str) -> LivelinessWatch:
         self._check()
