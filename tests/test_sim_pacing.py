@@ -114,6 +114,42 @@ async def test_the_simulator_waits_for_a_behavior_that_falls_behind(
         ticks.close()
 
 
+async def test_the_simulator_does_not_wait_for_a_behavior_that_goes_silent(
+    port: int, tmp_path: Path
+) -> None:
+    """A behavior on another host is cut off (or dies): its votes stop coming. That is
+    not a behavior falling behind: the world and the vehicle host's own traffic go on
+    (issue #13: a cut between hosts must not stall the hub host), and the arbiters drop
+    its votes as they age. The hold the simulator reports stays at zero."""
+    async with open_cluster(port, tmp_path) as c:
+        assert c.bus is not None
+        ticks = Collector(c.bus, "damn/test/clock", ClockTick)
+        status = Collector(c.bus, "damn/test/sim/status", SimStatus)
+        c.node("damn.sim.node:SimNode", "sim", speedup=1.0, max_lag_s=0.3, max_hold_s=5.0)
+        await ticks.wait(lambda t: True, what="the clock")
+        pub = c.bus.publisher("damn/test/votes/turn/remote", TurnVotes)
+        space = curvature_space(5, 0.5)
+        seq = 0
+        # It votes on time, at 10 Hz of simulated time, for 1 s ...
+        last = ticks.last().stamp_ns
+        while seq < 10:
+            due = last + 100_000_000
+            await ticks.wait(lambda t, due=due: t.stamp_ns >= due, what="0.1 s on")
+            last, seq = ticks.last().stamp_ns, seq + 1
+            header = VoteHeader(
+                source="remote", seq=seq, stamp_ns=last, pose=Pose2D(x=0, y=0, theta=0)
+            )
+            pub.publish(
+                TurnVotes(header=header, space=space_spec(space), votes=pack_f32(np.zeros(5)))
+            )
+        # ... then falls silent; 2 s of simulated time go by.
+        await ticks.wait(lambda t: t.stamp_ns > last + 2_000_000_000, timeout=30, what="2 s on")
+        after = await status.wait(lambda s: s.stamp_ns > last + 2_000_000_000, what="a status")
+        assert after.held_s == 0.0, after.held_s
+        ticks.close()
+        status.close()
+
+
 def test_pacing_drops_the_simulators_own_lateness_instead_of_bursting() -> None:
     step = 0.02 / 10  # 20 ms steps at 10x
     # On time: wait for the step.

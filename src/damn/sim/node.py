@@ -27,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import math
+import statistics
 import time
 from typing import ClassVar
 
@@ -148,9 +149,14 @@ class SimNode(Node):
         # the stamp after which waiting timed out.
         self.heard: dict[str, int] = {}
         self._gave_up: dict[str, int] = {}
-        # A behavior's newest vote (``behavior:<name>``) may be its own period old: the period is the shortest of its last gaps between votes
-        # (lateness only lengthens a gap).
+        # A behavior's newest vote (``behavior:<name>``) may be its own period old: the
+        # period is the shortest of its last gaps between votes (lateness only lengthens
+        # a gap).
         self._gaps: dict[str, collections.deque[int]] = {}
+        # When (wall, monotonic s) each behavior's newest vote came, and its last gaps in
+        # wall time: a behavior is waited for only while its votes keep coming.
+        self._arrived: dict[str, float] = {}
+        self._wall_gaps: dict[str, collections.deque[float]] = {}
         self._pending: DriveCommand | None = None
         self.held_s = 0.0
         self.late_s = 0.0  # wall time (s) the simulator's own lateness was dropped
@@ -270,14 +276,30 @@ class SimNode(Node):
     def _hear(self, source: str, stamp_ns: int) -> None:
         self.heard[source] = max(self.heard.get(source, 0), stamp_ns)
 
-    def _hear_vote(self, behavior: str, stamp_ns: int) -> None:
+    def _hear_vote(self, behavior: str, stamp_ns: int, wall: float) -> None:
         src = f"behavior:{behavior}"
         last = self.heard.get(src)
         if last is not None and stamp_ns - last < MIN_VOTE_GAP_NS:
             return  # an older vote (reordered), or one of a burst (to another arbiter)
         if last is not None:
             self._gaps.setdefault(src, collections.deque(maxlen=20)).append(stamp_ns - last)
+            gaps = self._wall_gaps.setdefault(src, collections.deque(maxlen=20))
+            gaps.append(wall - self._arrived[src])
         self.heard[src] = stamp_ns
+        self._arrived[src] = wall
+
+    def still_voting(self, src: str, wall: float) -> bool:
+        """Whether a behavior's votes keep coming: its newest arrived within 1.5 times
+        the median of its last gaps between votes in wall time (at least ``max_lag_s`` of
+        simulated time). A behavior starved of CPU votes late but votes; one cut off by
+        the network (or dead) is silent, and the world must not wait for it: the vehicle
+        host's own traffic goes on, and the arbiters drop its votes as they age. (The
+        median, not the longest: the gap of an earlier cut must not make a later one
+        look like a slow vote.)"""
+        gaps = self._wall_gaps.get(src)
+        floor = (self.max_lag_s or 0.0) / self.speedup
+        window = max(floor, 1.5 * statistics.median(gaps)) if gaps else floor
+        return wall - self._arrived.get(src, -math.inf) <= window
 
     def period_ns(self, src: str) -> int | None:
         """A behavior's vote period (simulated ns), once two of its votes were seen."""
@@ -289,15 +311,17 @@ class SimNode(Node):
         newest report is that old), ``bridge`` (its newest actuator command) and
         ``behavior:<name>`` (its newest vote on any ``votes/*/<name>`` is that much
         older than its own period); never before the first message from each (for a
-        behavior, before its period is known), nor after waiting for it timed out."""
+        behavior, before its period is known), nor after waiting for it timed out, nor
+        for a behavior whose votes stopped coming (:meth:`still_voting`)."""
         for _, rep in self._reports.drain():
             self._hear("arbiters", rep.stamp_ns)
+        wall = time.monotonic()
         for key, data in self._votes.inbox.drain():
             try:
                 stamp = _VOTE_STAMP.decode(data).header.stamp_ns
             except msgspec.DecodeError:  # not a vote: the arbiters count and refuse it
                 continue
-            self._hear_vote(key.rsplit("/", 2)[-1], stamp)
+            self._hear_vote(key.rsplit("/", 2)[-1], stamp, wall)
         self._take_command()
         if self.max_lag_s is None:
             return []
@@ -309,6 +333,8 @@ class SimNode(Node):
             if src.startswith("behavior:"):
                 period = self.period_ns(src)
                 if period is None or now - ns <= lag + period:
+                    continue
+                if not self.still_voting(src, wall):
                     continue
             elif now - ns <= lag:
                 continue
@@ -336,6 +362,11 @@ class SimNode(Node):
                 if held >= self.max_hold_s:  # nobody reports any more: go on without them
                     for src in lagging:
                         self._gave_up[src] = self.heard[src]
+                    self.log.info(
+                        "held the clock %.1f s for %s: going on without them",
+                        held,
+                        ", ".join(lagging),
+                    )
                     break
                 await asyncio.sleep(self.dt / self.speedup)
                 held += self.dt / self.speedup
