@@ -94,9 +94,9 @@ def _normalize(wp: NDArray[np.float64]) -> NDArray[np.float64]:
     if total < math.inf:
         wn: NDArray[np.float64] = wp / total
         return wn
-    wp = wp / wp.max()
-    wn = wp / _total(wp)
-    return wn
+    scaled: NDArray[np.float64] = wp / wp.max()
+    out: NDArray[np.float64] = scaled / _total(scaled)
+    return out
 
 
 def _normalized_positive(w: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:

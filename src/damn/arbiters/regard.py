@@ -358,7 +358,8 @@ class RegardScorer:
         g = np.matmul(fh.transpose(1, 0, 2), self.fk_t)  # (freq, layers, tilts), batched
         s = np.fft.irfft(g, n=self.naz, axis=0).transpose(1, 2, 0)  # (layers, tilts, bearing)
         at = s[:, :, self.pan_i0] * (1 - self.pan_w) + s[:, :, self.pan_i1] * self.pan_w
-        return np.transpose(at, (0, 2, 1)) / self.norm
+        out: NDArray[np.float64] = np.transpose(at, (0, 2, 1)) / self.norm
+        return out
 
 
 # =========================================================================== the core
