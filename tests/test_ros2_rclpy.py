@@ -24,7 +24,7 @@ import secrets
 import signal
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -156,6 +156,48 @@ def is_zero(t: dict[str, Any]) -> bool:
 # =========================================================================== unit: configuration
 
 
+def spawn_bridge(
+    ns: Namespace, params: dict[str, Any], env: dict[str, str]
+) -> tuple[Path, Callable[[], bool]]:
+    """Start the vehicle bridge with ``params``: its log, and a check that raises (with
+    the log) once it has exited, and is False while it runs."""
+    log = ns.spawn(
+        "bridge",
+        [
+            *("-m", "damn", "run", "bridges.vehicle:VehicleBridge"),
+            *("--name", "bridge", "--params", json.dumps(params)),
+        ],
+        env,
+    )
+
+    def failed() -> bool:
+        if ns.procs["bridge"].poll() is not None:
+            raise AssertionError(f"bridge exited:\n{log.read_text()[-3000:]}")
+        return False
+
+    return log, failed
+
+
+def publish_drive(ns: Namespace, env: dict[str, str], repeat: int) -> None:
+    """Publish ``repeat`` drive commands (curvature 0.2, speed 1.0) at 20 Hz."""
+    drive = {
+        "type": "DriveCommand",
+        "source": "t",
+        "seq": 1,
+        "stamp_ns": 0,
+        "curvature": 0.2,
+        "speed": 1.0,
+    }
+    ns.spawn(
+        "pub",
+        [
+            *("-m", "damn", "pub", f"damn/{NS}/cmd/drive", json.dumps(drive)),
+            *("--repeat", str(repeat), "--rate", "20"),
+        ],
+        env,
+    )
+
+
 def test_rclpy_missing_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ros2, "rclpy_available", lambda: False)
     with pytest.raises(ValueError, match="install the ros2-rclpy extra") as e:
@@ -231,19 +273,7 @@ async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path
             "max_curvature_rate": None,
             "deadline_s": 0.3,
         }
-        bridge_log = ns.spawn(
-            "bridge",
-            [
-                *("-m", "damn", "run", "bridges.vehicle:VehicleBridge"),
-                *("--name", "bridge", "--params", json.dumps(params)),
-            ],
-            peer_env,
-        )
-
-        def bridge_failed() -> bool:
-            if ns.procs["bridge"].poll() is not None:
-                raise AssertionError(f"bridge exited:\n{bridge_log.read_text()[-3000:]}")
-            return False
+        bridge_log, bridge_failed = spawn_bridge(ns, params, peer_env)
 
         # The idle bridge commands a stop every cycle: zero Twists arrive over DDS.
         await wait_for(
@@ -251,22 +281,7 @@ async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path
             timeout=30,
             what="stop Twists from the idle bridge",
         )
-        drive = {
-            "type": "DriveCommand",
-            "source": "t",
-            "seq": 1,
-            "stamp_ns": 0,
-            "curvature": 0.2,
-            "speed": 1.0,
-        }
-        ns.spawn(
-            "pub",
-            [
-                *("-m", "damn", "pub", f"damn/{NS}/cmd/drive", json.dumps(drive)),
-                *("--repeat", "60", "--rate", "20"),
-            ],
-            peer_env,
-        )
+        publish_drive(ns, peer_env, 60)
         await wait_for(
             lambda: bridge_failed() or any(is_moving(t) for t in twists(sub_log)),
             timeout=30,
@@ -397,41 +412,14 @@ async def test_twist_stamped_out_and_odometry_back_through_rclpy(tmp_path: Path)
             "max_curvature_rate": None,
             "deadline_s": 0.3,
         }
-        bridge_log = ns.spawn(
-            "bridge",
-            [
-                *("-m", "damn", "run", "bridges.vehicle:VehicleBridge"),
-                *("--name", "bridge", "--params", json.dumps(params)),
-            ],
-            peer_env,
-        )
-
-        def bridge_failed() -> bool:
-            if ns.procs["bridge"].poll() is not None:
-                raise AssertionError(f"bridge exited:\n{bridge_log.read_text()[-3000:]}")
-            return False
+        bridge_log, bridge_failed = spawn_bridge(ns, params, peer_env)
 
         await wait_for(
             lambda: bridge_failed() or any(is_zero(t) for t in twists(node_log)),
             timeout=30,
             what="stop TwistStamped from the idle bridge",
         )
-        drive = {
-            "type": "DriveCommand",
-            "source": "t",
-            "seq": 1,
-            "stamp_ns": 0,
-            "curvature": 0.2,
-            "speed": 1.0,
-        }
-        ns.spawn(
-            "pub",
-            [
-                *("-m", "damn", "pub", f"damn/{NS}/cmd/drive", json.dumps(drive)),
-                *("--repeat", "40", "--rate", "20"),
-            ],
-            peer_env,
-        )
+        publish_drive(ns, peer_env, 40)
         await wait_for(
             lambda: bridge_failed() or any(is_moving(t) for t in twists(node_log)),
             timeout=30,
