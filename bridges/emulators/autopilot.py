@@ -153,7 +153,6 @@ class RoverAutopilot(Emulator):
         self._setpoints: list[Setpoint] = []
         self._events: list[dict[str, Any]] = []
         self._oneoff: list[Any] = []
-        self._sock: socket.socket | None = None
         self._peers: list[tuple[str, int]] = []
         self._mav: Any = None
         self._rx: Any = None
@@ -218,12 +217,6 @@ class RoverAutopilot(Emulator):
     # ------------------------------------------------------------------ observation
 
     @property
-    def port(self) -> int:
-        if self._sock is None:
-            raise RuntimeError("emulator not started")
-        return int(self._sock.getsockname()[1])
-
-    @property
     def connection(self) -> str:
         """The pymavlink connection string a driver uses to reach this emulator."""
         return f"udpout:{self.host}:{self.port}"
@@ -277,14 +270,11 @@ class RoverAutopilot(Emulator):
         self._dialect = ardupilotmega
         self._mav = ardupilotmega.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
         self._rx = self._parser()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((self.host, self._udp_port))
+        self._open_udp(self.host, self._udp_port)
         self._t0 = time.monotonic()
 
     def _close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._close_udp()
 
     def _parser(self) -> Any:
         p = self._dialect.MAVLink(None, srcSystem=self.sysid)

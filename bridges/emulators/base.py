@@ -1,8 +1,8 @@
 """What the device emulators share: a serving thread, its start and stop, a context manager.
 
 A subclass opens its transports in :meth:`Emulator._open` (a pty with
-:meth:`Emulator._open_pty`, a TCP
-listener, a UDP socket), serves them in :meth:`Emulator._serve` on a daemon
+:meth:`Emulator._open_pty`, a UDP socket with :meth:`Emulator._open_udp`, a TCP
+listener), serves them in :meth:`Emulator._serve` on a daemon
 thread until :attr:`Emulator._stop` is set, and closes them in
 :meth:`Emulator._close`. :meth:`Emulator.stop` also writes to a wake-up pipe
 (``_wake_r`` is readable then), so a thread blocked in ``select`` returns at once.
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import threading
 import tty
 from typing import ClassVar, Self
@@ -29,6 +30,7 @@ class Emulator:
         self._wake_w = -1
         self._master = -1  # the pty an emulator serves (:meth:`_open_pty`), or -1
         self._slave = -1
+        self._sock: socket.socket | None = None  # its UDP socket (:meth:`_open_udp`)
 
     def _open_pty(self) -> None:
         """Open a raw pty pair, the master non-blocking: the emulator serves the master,
@@ -48,6 +50,23 @@ class Emulator:
     def pty_path(self) -> str:
         """The serial device to open (the pty's slave side)."""
         return os.ttyname(self._slave)
+
+    def _open_udp(self, host: str, port: int) -> None:
+        """Bind the UDP socket the emulator serves (``port`` 0: a free one, :attr:`port`)."""
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((host, port))
+
+    def _close_udp(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    @property
+    def port(self) -> int:
+        """The UDP port it listens on."""
+        if self._sock is None:
+            raise RuntimeError("not a started UDP emulator")
+        return int(self._sock.getsockname()[1])
 
     def _open(self) -> None:
         """Open the transports (the subclass's)."""

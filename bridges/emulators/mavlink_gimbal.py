@@ -42,7 +42,6 @@ import contextlib
 import math
 import select
 import signal
-import socket
 import threading
 import time
 from typing import Any, NamedTuple
@@ -122,7 +121,6 @@ class MavlinkGimbalEmulator(Emulator):
         self._oneoff: list[bytes] = []
         self.attitudes_sent = 0
         # wire
-        self._sock: socket.socket | None = None
         self._peers: list[tuple[str, int]] = []
         self._mgr: Any = None
         self._dev: Any = None
@@ -142,22 +140,13 @@ class MavlinkGimbalEmulator(Emulator):
         self._mgr = common.MAVLink(None, srcSystem=self.sysid, srcComponent=MAV_COMP_ID_AUTOPILOT1)
         self._dev = common.MAVLink(None, srcSystem=self.sysid, srcComponent=MAV_COMP_ID_GIMBAL)
         self._rx = self._parser()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((self.host, self._udp_port))
+        self._open_udp(self.host, self._udp_port)
         self._t0 = time.monotonic()
 
     def _close(self) -> None:
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._close_udp()
 
     # ------------------------------------------------------------------ observation
-
-    @property
-    def port(self) -> int:
-        if self._sock is None:
-            raise RuntimeError("emulator not started")
-        return int(self._sock.getsockname()[1])
 
     @property
     def link(self) -> str:

@@ -40,7 +40,6 @@ import argparse
 import os
 import select
 import signal
-import socket
 import struct
 import threading
 import time
@@ -112,7 +111,6 @@ class ViscaEmulator(Emulator):
         self.resets = 0
         self.received = 0
         # transport
-        self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         super().__init__()
         self._rx = bytearray()
@@ -126,14 +124,11 @@ class ViscaEmulator(Emulator):
         if self.transport == "pty":
             self._open_pty()
         else:
-            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self._sock.bind((self.host, self._udp_port))
+            self._open_udp(self.host, self._udp_port)
 
     def _close(self) -> None:
         self._close_pty()
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
+        self._close_udp()
 
     # ------------------------------------------------------------------ properties
 
@@ -143,13 +138,6 @@ class ViscaEmulator(Emulator):
         if self._slave < 0:
             raise RuntimeError("not a started pty emulator")
         return self.pty_path
-
-    @property
-    def port(self) -> int:
-        """The UDP port it listens on."""
-        if self._sock is None:
-            raise RuntimeError("not a started udp emulator")
-        return int(self._sock.getsockname()[1])
 
     @property
     def link(self) -> str:
