@@ -284,8 +284,12 @@ async def damn_up(path: Path, tmp: Path, ns: str, *args: str) -> AsyncIterator[U
             break
         await asyncio.sleep(0.05)
     assert run_file.exists(), log_path.read_text()
-    hub = json.loads(run_file.read_text())["hub"]
-    transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[hub]))
+    run = json.loads(run_file.read_text())
+    saved = run.get("settings") or {}
+    if saved.get("auth") or saved.get("tls"):  # [security]: as the host's CLI (cli@<host>)
+        transport = open_zenoh(ZenohSettings.model_validate(saved))
+    else:
+        transport = open_zenoh(ZenohSettings(multicast_scouting=False, connect=[run["hub"]]))
     try:
         yield Up(proc, env, log_path, transport, Bus(transport), ns)
     finally:

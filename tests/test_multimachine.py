@@ -103,14 +103,30 @@ params = {{ desired = 0.1, rate_hz = 10 }}
 """
 
 
+SECURED = """
+[security]
+secret_file = "secret.key"
+tls = {{ ca = "pki/ca.pem", cert = "pki/{{host}}.pem", key = "pki/{{host}}.key" }}
+"""
+
+
 class Hosts:
-    def __init__(self, net: Net, tmp: Path) -> None:
+    def __init__(self, net: Net, tmp: Path, secured: bool = False) -> None:
         self.net = net
         self.tmp = tmp
+        self.secured = secured
         self.procs: list[subprocess.Popen[bytes]] = []
         (tmp / "deployments").mkdir()
         self.file = tmp / "deployments" / "field.toml"
-        self.file.write_text(DEPLOYMENT.format(base_ip=net.base_ip, rover_ip=net.rover_ip))
+        text = DEPLOYMENT + (SECURED if secured else "")
+        self.file.write_text(text.format(base_ip=net.base_ip, rover_ip=net.rover_ip))
+        if secured:  # one secret and one certificate per host, as `damn certs` writes them
+            (tmp / "deployments" / "secret.key").write_bytes(b"the field test's secret, 32 bytes")
+            r = subprocess.run(
+                [sys.executable, "-m", "damn", "certs", str(self.file)],
+                capture_output=True, text=True, cwd=ROOT, timeout=60,
+            )  # fmt: skip
+            assert r.returncode == 0, r.stderr
 
     def env(self, host: str) -> dict[str, str]:
         env = dict(os.environ, PYTHONUNBUFFERED="1", DAMN_RUN_DIR=str(self.tmp / f"run-{host}"))
@@ -131,12 +147,18 @@ class Hosts:
         return p
 
     def report(self, timeout: float = 30.0) -> dict[str, str]:
-        """One turn-arbiter report as seen from inside the base namespace."""
+        """One turn-arbiter report as seen from inside the base namespace (secured: as
+        the base's CLI, with the credentials and certificate its run file names)."""
+        where = (
+            ["--ns", "field"]
+            if self.secured
+            else ["--connect", f"tcp/{self.net.base_ip}:7447", "--no-multicast"]
+        )
+        env = self.env("base" if self.secured else "probe")
         r = subprocess.run(
-            ["ip", "netns", "exec", self.net.base, sys.executable, "-m", "damn",
-             "--connect", f"tcp/{self.net.base_ip}:7447", "--no-multicast",
+            ["ip", "netns", "exec", self.net.base, sys.executable, "-m", "damn", *where,
              "echo", "damn/field/report/turn", "--count", "1"],
-            capture_output=True, text=True, env=self.env("probe"), cwd=ROOT, timeout=timeout,
+            capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout,
         )  # fmt: skip
         assert r.returncode == 0, r.stderr
         line = json.loads(r.stdout.strip().splitlines()[-1])
@@ -163,8 +185,12 @@ class Hosts:
                 p.wait()
 
 
-def test_one_file_two_hosts_and_a_cut_link(net: Net, tmp_path: Path) -> None:
-    hosts = Hosts(net, tmp_path)
+@pytest.mark.parametrize("secured", [False, True], ids=["open", "tls+users"])
+def test_one_file_two_hosts_and_a_cut_link(net: Net, tmp_path: Path, secured: bool) -> None:
+    """The same file on both hosts; secured, every link is mutual TLS with one
+    certificate per host and every session a user of its router (the rover's router a
+    user of the hub)."""
+    hosts = Hosts(net, tmp_path, secured)
     try:
         hosts.up(net.base, "base")
         hosts.up(net.rover, "rover")

@@ -32,13 +32,16 @@ ROOT = Path(__file__).resolve().parent.parent
 SECRET = b"a shared secret of the deployment, 32+ bytes"
 
 
-def deployment(tmp: Path, port: int) -> Path:
+def deployment(tmp: Path, port: int, ns: str = "sec", security: str = "") -> Path:
+    """A small driving deployment under ``tmp/deployments`` with the shared secret (and
+    ``security``: more lines of its ``[security]`` table)."""
     text = f"""
-name = "sec"
-namespace = "sec"
+name = "{ns}"
+namespace = "{ns}"
 sim_time = true
 [security]
 secret_file = "secret.key"
+{security}
 [hub]
 host = "localhost"
 port = {port}
@@ -48,9 +51,9 @@ address = "127.0.0.1"
 multicast_scouting = false
 {DRIVING}"""
     d = tmp / "deployments"
-    d.mkdir(exist_ok=True)
+    d.mkdir(parents=True, exist_ok=True)
     (d / "secret.key").write_bytes(SECRET + b"\n")
-    path = d / "sec.toml"
+    path = d / f"{ns}.toml"
     path.write_text(text)
     return path
 

@@ -20,6 +20,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "viz": ("matplotlib",),
     "record": ("mcap",),
     "view": ("foxglove",),  # foxglove-sdk: `damn view`
+    "certs": ("cryptography",),  # `damn certs`, the doctor's certificate checks
 }
 
 

@@ -116,10 +116,17 @@ def client_settings() -> ZenohSettings:
     info = read_run_file(G.ns)
     router = info and (info.get("router") or info.get("hub"))
     if router and not st.connect and not os.environ.get("DAMN_ZENOH"):
-        # With [security], the run file (0600) carries this host's cli@<host> credentials.
-        auth = (info.get("settings") or {}).get("auth") if info else None
+        # With [security], the run file (0600) carries this host's cli@<host> credentials
+        # and, with [security.tls], the host's certificate files.
+        saved = (info.get("settings") or {}) if info else {}
         return ZenohSettings.model_validate(
-            {"mode": "client", "multicast_scouting": False, "connect": [router], "auth": auth}
+            {
+                "mode": "client",
+                "multicast_scouting": False,
+                "connect": [router],
+                "auth": saved.get("auth"),
+                "tls": saved.get("tls"),
+            }
         )
     return st
 

@@ -45,6 +45,34 @@ def check(deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.
 
 
 @app.command()
+def certs(
+    deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")],
+    host: Annotated[
+        list[str] | None,
+        typer.Option("--host", help="Only this host's certificate (repeatable)."),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Write over existing files (a new CA too).")
+    ] = False,
+) -> None:
+    """Write the deployment's CA and each host's certificate and key, where
+    [security.tls] says; then copy the CA and its own two files to each host."""
+    from damn.deploy import DeploymentError
+    from damn.extras import extra
+
+    with extra("certs", "damn certs"):
+        from damn.deploy.certs import write_certs
+    dep = _load(deployment)
+    try:
+        w = write_certs(dep, host, force=force)
+    except DeploymentError as e:
+        fail(str(e))
+    typer.echo(f"CA: {w.ca} (its key {w.ca_key}: keep it off the hosts)")
+    for h, (cert, key) in w.hosts.items():
+        typer.echo(f"host {h} ({dep.hosts[h].address}): {w.ca}, {cert}, {key}")
+
+
+@app.command()
 def doctor(
     deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.")],
     offline: Annotated[

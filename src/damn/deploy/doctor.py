@@ -89,6 +89,18 @@ def offline(dep: Deployment, nodes: dict[str, Node]) -> list[Finding]:
             )
     if not out:
         out.append(Finding("ok", "no contradicting settings"))
+    if dep.security is not None and dep.security.tls is not None:
+        try:
+            from damn.deploy.certs import check_certs
+        except ModuleNotFoundError as e:
+            out.append(
+                Finding(
+                    "warn",
+                    f"certificates not checked ({e.name} missing): pip install 'damn[certs]'",
+                )
+            )
+        else:
+            out += [Finding(level, text) for level, text in check_certs(dep)]  # type: ignore[arg-type]
     return out
 
 

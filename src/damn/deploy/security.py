@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from damn.deploy.spec import Deployment, DeploymentError
+from damn.settings import TlsSettings
 
 MESSAGES = ["put", "delete"]
 SECRET_MIN_BYTES = 16
@@ -82,6 +83,37 @@ def read_secret(path: Path) -> bytes:
             f"{SECRET_MIN_BYTES} are needed (e.g. `head -c 32 /dev/urandom | base64 > {path}`)"
         )
     return data
+
+
+def tls_settings(dep: Deployment, host: str) -> TlsSettings | None:
+    """With ``[security.tls]``: the TLS settings of every session on ``host`` (its
+    router's listening side and every connecting side present the host's certificate,
+    and each side asks the other for one of the deployment's CA). The files must be
+    readable here; raise DeploymentError naming the field otherwise."""
+    if dep.security is None or dep.security.tls is None:
+        return None
+    tls = dep.security.tls
+    files = {"ca": tls.ca, "cert": tls.cert_of(host), "key": tls.key_of(host)}
+    for what, path in files.items():
+        try:
+            with open(path, "rb") as f:
+                head = f.read(64)
+        except OSError as e:
+            raise DeploymentError(
+                f"security.tls.{what}: cannot read {path} (host {host!r}): {e.strerror}; "
+                "`damn certs FILE` writes them"
+            ) from None
+        if b"-----BEGIN" not in head:
+            raise DeploymentError(f"security.tls.{what}: {path} is not a PEM file")
+    return TlsSettings(
+        root_ca_certificate=files["ca"],
+        listen_certificate=files["cert"],
+        listen_private_key=files["key"],
+        connect_certificate=files["cert"],
+        connect_private_key=files["key"],
+        enable_mtls=True,
+        verify_name_on_connect=True,
+    )
 
 
 @dataclass(frozen=True)

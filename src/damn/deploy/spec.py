@@ -93,6 +93,44 @@ class HubSpec(BaseModel):
     port: int = Field(default=0, ge=0, le=65535)
 
 
+class TlsSpec(BaseModel):
+    """``[security.tls]``: mutual TLS on every link (PEM files, relative to the deployment
+    file; ``{host}`` in ``cert`` and ``key`` is the host's name). ``damn certs FILE``
+    writes them (:mod:`damn.deploy.certs`); each host needs the CA, its own certificate
+    and its own key."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    ca: Path
+    cert: str = "{host}.pem"
+    key: str = "{host}.key"
+
+    @field_validator("cert", "key")
+    @classmethod
+    def _per_host(cls, v: str) -> str:
+        if "{host}" not in v:
+            raise ValueError(f"must contain {{host}} (each host has its own), got {v!r}")
+        try:
+            v.format(host="h")
+        except (KeyError, IndexError, ValueError):
+            raise ValueError(f"only {{host}} may stand in braces, got {v!r}") from None
+        return v
+
+    def cert_of(self, host: str) -> Path:
+        return Path(self.cert.format(host=host))
+
+    def key_of(self, host: str) -> Path:
+        return Path(self.key.format(host=host))
+
+    def relative_to(self, folder: Path) -> TlsSpec:
+        """The same files with relative paths taken from ``folder``."""
+
+        def at(path: str) -> str:
+            return path if Path(path).is_absolute() else str(folder / path)
+
+        return TlsSpec(ca=Path(at(str(self.ca))).resolve(), cert=at(self.cert), key=at(self.key))
+
+
 class SecuritySpec(BaseModel):
     """``[security]``: who may join the deployment's Zenoh network and publish what.
 
@@ -101,12 +139,20 @@ class SecuritySpec(BaseModel):
     name (``router@<host>``, ``supervisor@<host>``, ``cli@<host>`` for local commands),
     its password the HMAC-SHA256 of that name under the secret; each router accepts
     only its users and refuses the puts they may not make
-    (:mod:`damn.deploy.security`).
+    (:mod:`damn.deploy.security`). ``tls`` makes every link mutual TLS: only hosts
+    holding a certificate of the deployment's CA connect at all.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    secret_file: Path
+    secret_file: Path | None = None
+    tls: TlsSpec | None = None
+
+    @model_validator(mode="after")
+    def _something(self) -> SecuritySpec:
+        if self.secret_file is None and self.tls is None:
+            raise ValueError("set secret_file (users and access control), tls, or both")
+        return self
 
 
 class ProcessSpec(BaseModel):
@@ -360,11 +406,14 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
     except tomllib.TOMLDecodeError as e:
         raise DeploymentError(f"{p}: not valid TOML: {e}") from None
     dep = parse_deployment(data, str(p), overrides)
-    if dep.security is not None and not dep.security.secret_file.is_absolute():
-        secret = (p.parent / dep.security.secret_file).resolve()
-        dep = dep.model_copy(
-            update={"security": dep.security.model_copy(update={"secret_file": secret})}
-        )
+    sec = dep.security
+    if sec is not None:
+        update: dict[str, Any] = {}
+        if sec.secret_file is not None and not sec.secret_file.is_absolute():
+            update["secret_file"] = (p.parent / sec.secret_file).resolve()
+        if sec.tls is not None:
+            update["tls"] = sec.tls.relative_to(p.parent.resolve())
+        dep = dep.model_copy(update={"security": sec.model_copy(update=update)})
     return dep
 
 

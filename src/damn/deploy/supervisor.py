@@ -185,9 +185,15 @@ class Supervisor:
         self.groups: dict[str, GroupProc] = {}  # running group processes
         self._group_locks: dict[str, asyncio.Lock] = {}
         # [security]: the shared secret (read now: a bad file stops `damn up` at once)
+        sec = dep.security
         self.secret = (
-            security.read_secret(dep.security.secret_file) if dep.security is not None else None
+            security.read_secret(sec.secret_file)
+            if sec is not None and sec.secret_file is not None
+            else None
         )
+        # [security.tls]: this host's certificate, key and the CA (checked now, too)
+        self.tls = security.tls_settings(dep, host)
+        self.scheme = "tls" if self.tls is not None else "tcp"
 
     # ------------------------------------------------------------------ zenoh
 
@@ -204,6 +210,8 @@ class Supervisor:
         base["lease_s"] = self.dep.lease_s
         if base["connect_retry_s"] is None:
             base["connect_retry_s"] = DEFAULT_CONNECT_RETRY_S
+        if self.tls is not None:
+            base["tls"] = self.tls
         base.update(update)
         return ZenohSettings.model_validate(base)
 
@@ -248,15 +256,15 @@ class Supervisor:
         if self.dep.hub is not None and self.dep.hub.host == self.host:
             if hub_port == 0:
                 hub_port = free_port(hub_address)
-            self.hub_endpoint = f"tcp/{hub_address}:{hub_port}"
+            self.hub_endpoint = f"{self.scheme}/{hub_address}:{hub_port}"
             self.router_endpoint = self.hub_endpoint
             connect = extra_connect
         else:
             if hub_port == 0:
                 raise ValueError("hub.port must be set when the hub runs on another host")
-            self.hub_endpoint = f"tcp/{hub_address}:{hub_port}"
+            self.hub_endpoint = f"{self.scheme}/{hub_address}:{hub_port}"
             port = host.router_port or free_port(host.address)
-            self.router_endpoint = f"tcp/{host.address}:{port}"
+            self.router_endpoint = f"{self.scheme}/{host.address}:{port}"
             connect = [self.hub_endpoint, *extra_connect]  # this host's router joins the hub
         update: dict[str, Any] = {}
         if self.secret is not None:
@@ -305,7 +313,7 @@ class Supervisor:
         child = self.children[router.NAME]
         assert child.proc is not None
         assert self.router_endpoint is not None
-        address, _, port = self.router_endpoint.removeprefix("tcp/").rpartition(":")
+        address, _, port = self.router_endpoint.split("/", 1)[1].rpartition(":")
         loop = asyncio.get_running_loop()
         end = loop.time() + timeout
         while True:
