@@ -149,11 +149,14 @@ class Hosts:
     def report(self, timeout: float = 30.0) -> dict[str, str]:
         """One turn-arbiter report as seen from inside the base namespace (secured: as
         the base's CLI, with the credentials and certificate its run file names)."""
-        where = (
-            ["--ns", "field"]
-            if self.secured
-            else ["--connect", f"tcp/{self.net.base_ip}:7447", "--no-multicast"]
-        )
+        where = ["--connect", f"tcp/{self.net.base_ip}:7447", "--no-multicast"]
+        if self.secured:
+            run_file = self.tmp / "run-base" / "field.json"
+            end = time.monotonic() + timeout
+            while not run_file.exists():  # the CLI finds its router and credentials there
+                assert time.monotonic() < end, (self.tmp / "up-base.log").read_text()
+                time.sleep(0.1)
+            where = ["--ns", "field"]
         env = self.env("base" if self.secured else "probe")
         r = subprocess.run(
             ["ip", "netns", "exec", self.net.base, sys.executable, "-m", "damn", *where,
