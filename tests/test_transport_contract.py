@@ -198,6 +198,32 @@ async def test_query_and_queryable(transports: Make) -> None:
     assert seen[-1] == b"ping"
 
 
+async def test_replies_and_tokens_on_wildcard_keys_are_dropped(transports: Make) -> None:
+    """Zenoh's access control matches by inclusion (a deny on ``node/*/one`` does not
+    stop a reply on ``node/*/*``), so neither transport hands out a reply or a token
+    whose key is a wildcard expression: damn answers and declares on concrete keys."""
+    a, b = transports(), transports()
+    a.queryable("damn/t/node/behavior/one", lambda _k, _p: b"one")
+    a.queryable("damn/t/node/*/*", lambda _k, _p: b"rogue")
+    a.declare_token("damn/t/alive/*/ghost")
+    a.declare_token("damn/t/alive/behavior/one")
+    watch = b.watch_liveliness("damn/t/alive/**")
+    replies: list[tuple[str, bytes]] = []
+    for _ in range(50):
+        replies = await b.query("damn/t/node/behavior/one", timeout=2.0)
+        if replies:
+            break
+        await asyncio.sleep(0.05)
+    assert replies == [("damn/t/node/behavior/one", b"one")]
+    assert await alive_eventually(b, ["damn/t/alive/behavior/one"])
+    ev = await asyncio.wait_for(watch.recv(), 10)
+    assert ev.key == "damn/t/alive/behavior/one"
+    await asyncio.sleep(0.2)
+    while (more := watch.recv_nowait()) is not None:
+        assert more.key == "damn/t/alive/behavior/one"
+    watch.close()
+
+
 async def test_closed_transport_refuses_work(transports: Make) -> None:
     a = transports()
     sub = a.subscribe("damn/t/x")

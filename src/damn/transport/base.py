@@ -31,6 +31,15 @@ QueryHandler = Callable[[str, bytes], bytes | Awaitable[bytes | None] | None]
 """Answers a query: (queried key expression, payload) -> reply payload or None."""
 
 
+def concrete(key: str) -> bool:
+    """Whether ``key`` names one key (no ``*``, no ``$``). damn puts, answers and declares
+    tokens on concrete keys only, and both transports drop a sample, a query reply or a
+    liveliness token on a wildcard expression: Zenoh's access control matches by
+    inclusion, so a deny rule on ``node/*/cruise`` does not stop a reply on ``node/*/*``
+    (damn.deploy.security)."""
+    return "*" not in key and "$" not in key
+
+
 class TransportClosed(RuntimeError):
     """Raised by operations on a closed transport or subscription."""
 

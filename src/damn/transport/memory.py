@@ -23,6 +23,7 @@ from damn.transport.base import (
     QueryHandler,
     Sample,
     TransportClosed,
+    concrete,
 )
 
 
@@ -48,6 +49,8 @@ class MemoryNetwork:
         self._routes.clear()
 
     def _token_event(self, key: str, alive: bool) -> None:
+        if not concrete(key):
+            return
         for pattern, inbox in list(self.watchers):
             if keyexpr_matches(pattern, key):
                 inbox._loop.call_soon(inbox.push, key, b"1" if alive else b"0")
@@ -155,7 +158,7 @@ class MemoryTransport:
         inbox = Inbox(self._loop, "fifo", 1 << 16)
         entry = (keyexpr, inbox)
         for key, _owner in list(self.network.tokens.values()):
-            if keyexpr_matches(keyexpr, key):
+            if concrete(key) and keyexpr_matches(keyexpr, key):
                 self._loop.call_soon(inbox.push, key, b"1")
         self.network.watchers.append(entry)
 
@@ -170,7 +173,8 @@ class MemoryTransport:
     async def alive(self, keyexpr: str, timeout: float = 1.0) -> list[str]:
         self._check()
         await asyncio.sleep(0)
-        return sorted(k for k, _ in self.network.tokens.values() if keyexpr_matches(keyexpr, k))
+        tokens = self.network.tokens.values()
+        return sorted(k for k, _ in tokens if concrete(k) and keyexpr_matches(keyexpr, k))
 
     def queryable(self, keyexpr: str, handler: QueryHandler) -> _Queryable:
         self._check()
@@ -186,6 +190,8 @@ class MemoryTransport:
         self._check()
         out: list[Sample] = []
         for keyexpr, handler, _owner in list(self.network.queryables):
+            if not concrete(keyexpr):  # its replies would carry a wildcard key
+                continue
             if not (keyexpr_matches(selector, keyexpr) or keyexpr_matches(keyexpr, selector)):
                 continue
             await asyncio.sleep(0)

@@ -30,6 +30,7 @@ from damn.transport.base import (
     QueryHandler,
     Sample,
     TransportClosed,
+    concrete,
 )
 
 
@@ -185,7 +186,9 @@ class ZenohTransport:
         put_kind = zenoh.SampleKind.PUT
 
         def on_sample(sample: Any) -> None:  # Zenoh thread
-            inbox.push(str(sample.key_expr), b"1" if sample.kind == put_kind else b"0")
+            key = str(sample.key_expr)
+            if concrete(key):
+                inbox.push(key, b"1" if sample.kind == put_kind else b"0")
 
         entity = _Undeclare(
             self._session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
@@ -199,7 +202,8 @@ class ZenohTransport:
 
         def get() -> list[str]:
             replies = self._session.liveliness().get(keyexpr, timeout=timeout)
-            return sorted({str(r.ok.key_expr) for r in replies if r.ok is not None})
+            keys = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+            return sorted(k for k in keys if concrete(k))
 
         return await asyncio.to_thread(get)
 
@@ -245,8 +249,8 @@ class ZenohTransport:
             )
             out: list[Sample] = []
             for r in replies:
-                if r.ok is not None:
-                    out.append((str(r.ok.key_expr), r.ok.payload.to_bytes()))
+                if r.ok is not None and concrete(key := str(r.ok.key_expr)):
+                    out.append((key, r.ok.payload.to_bytes()))
             return out
 
         return await asyncio.to_thread(get)
