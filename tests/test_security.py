@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -103,10 +104,20 @@ def test_the_access_control_block_of_each_router() -> None:
     block = access_control(dep, "base", pubs)
     assert block["enabled"] is True
     assert block["default_permission"] == "allow"
-    by_user = {
-        s["usernames"][0]: r["key_exprs"]
-        for s, r in zip(block["subjects"], block["rules"], strict=True)
-    }
+    rules = {r["id"]: r for r in block["rules"]}
+
+    def of(b: dict[str, Any], kind: str) -> dict[str, list[str]]:
+        """Per user, the keys of its rule of ``kind`` (deny: put; answer; token)."""
+        by_id = {r["id"]: r for r in b["rules"]}
+        out = {}
+        for subject, policy in zip(b["subjects"], b["policies"], strict=True):
+            assert policy["subjects"] == [subject["id"]]
+            for rid in policy["rules"]:
+                if rid.startswith(kind):
+                    out[subject["usernames"][0]] = by_id[rid]["key_exprs"]
+        return out
+
+    by_user = of(block, "deny")
     assert by_user == {
         "arbiter": [fam["votes/**"], fam["weights/**"], fam["hw/**"], f"{p}/estop"],
         "ahead": [
@@ -117,17 +128,39 @@ def test_the_access_control_block_of_each_router() -> None:
         # the rover's router stands for sim, bridge, cruise and the rover's CLI and supervisor
         "router@rover": [f"{p}/votes/*/ahead", fam["cmd/**"]],
     }  # fmt: skip
-    for r in block["rules"]:
-        assert r["messages"] == ["put", "delete"]
+    messages = {"deny": ["put", "delete"], "answer": ["declare_queryable", "reply"],
+                "token": ["liveliness_token"]}  # fmt: skip
+    for rid, r in rules.items():
+        assert r["messages"] == messages[rid.rstrip("0123456789")]
         assert r["flows"] == ["ingress"]
         assert r["permission"] == "deny"
-    assert [(q["rules"], q["subjects"]) for q in block["policies"]] == [
-        ([f"deny{i}"], [f"user{i}"]) for i in range(5)
-    ]
+    # Queryables: a node answers only on its own status (and, a bridge, its engage key);
+    # the supervisors on their host's control and estop/state; nobody here on weights
+    # (no mode manager). Tokens: each node its own.
+    answers = of(block, "answer")
+    others = lambda me: [f"{p}/node/*/{n}" for n in sorted(  # noqa: E731
+        {"ahead", "arbiter", "bridge", "cruise", "sim"} - {me})]  # fmt: skip
+    rest = [f"{p}/weights/**", f"{p}/modes/**", f"{p}/agent/**", f"{p}/estop/**"]
+    assert answers["ahead"] == [
+        *others("ahead"), f"{p}/node/router/router", *(
+            f"{p}/engage/*/{n}" for n in ("arbiter", "bridge", "cruise", "sim")), *rest,
+    ]  # fmt: skip
+    assert answers["cli@base"] == [f"{p}/node/**", f"{p}/engage/**", *rest]
+    assert answers["supervisor@base"] == [
+        f"{p}/node/**", f"{p}/engage/**", f"{p}/weights/**", f"{p}/modes/**",
+        f"{p}/agent/rover/ctl",  # its own agent/base/ctl and estop/state it answers
+    ]  # fmt: skip
+    assert f"{p}/agent/base/ctl" in answers["router@rover"]
+    assert f"{p}/node/router/router" not in answers["router@rover"]
+    tokens = of(block, "token")
+    assert tokens["ahead"] == [
+        f"{p}/alive/*/{n}" for n in ("arbiter", "bridge", "cruise", "sim")
+    ] + [f"{p}/alive/router/router"]
+    assert tokens["cli@base"] == [f"{p}/alive/**"]
+    assert f"{p}/alive/router/router" not in tokens["router@rover"]
+    assert f"{p}/alive/*/cruise" not in tokens["router@rover"]  # the rover's node
+    assert f"{p}/alive/*/ahead" in tokens["router@rover"]
     rover = access_control(dep, "rover", pubs)
-    by_user = {
-        s["usernames"][0]: r["key_exprs"]
-        for s, r in zip(rover["subjects"], rover["rules"], strict=True)
-    }
+    by_user = of(rover, "deny")
     assert by_user["bridge"] == [fam["votes/**"], fam["weights/**"], fam["cmd/**"], f"{p}/estop"]
     assert by_user["router@base"] == [f"{p}/votes/*/cruise", fam["hw/**"]]  # cli@base: weights

@@ -146,6 +146,31 @@ async def test_only_the_named_processes_may_publish(port: int, tmp_path: Path) -
             assert seen[k] == [], (k, seen[k][:3])
         assert not any(m.source == "rogue" for m in hw.messages)
 
+        # (d) ... nor answer queries on keys others answer on (a node's status, the host's
+        # control, estop/state, weights) nor declare a liveliness token in another node's
+        # name (here: cruise's, as if it were an arbiter).
+        answering = [
+            ahead.queryable(f"damn/sec/{k}", lambda _k, _p: b"rogue-answer")
+            for k in ("node/behavior/cruise", "node/arbiter/cruise", "node/*/*",
+                      "agent/localhost/ctl", "estop/state", "weights/turn")
+        ]  # fmt: skip
+        tokens = [
+            ahead.declare_token(f"damn/sec/alive/{k}") for k in ("arbiter/cruise", "*/cruise")
+        ]
+        mine = ahead.declare_token("damn/sec/alive/behavior/ahead")  # its own name: allowed
+        await asyncio.sleep(1.0)
+        for k in ("node/behavior/cruise", "node/**", "agent/localhost/ctl", "estop/state",
+                  "weights/turn"):  # fmt: skip
+            replies = await watcher.query(f"damn/sec/{k}", timeout=2.0)
+            assert not [r for r in replies if b"rogue" in bytes(r[1])], (k, replies[:3])
+        status = await watcher.query("damn/sec/node/*/cruise", timeout=2.0)
+        assert [k for k, _ in status] == ["damn/sec/node/behavior/cruise"]  # cruise's own
+        alive = await watcher.alive("damn/sec/alive/**", timeout=2.0)
+        assert [k for k in alive if k.endswith("/cruise")] == ["damn/sec/alive/behavior/cruise"]
+        assert "damn/sec/alive/behavior/ahead" in alive, alive
+        for q in (*answering, *tokens, mine):
+            q.close()
+
         # (c) the rover drives on, and the CLI of this host works (ps, estop, release).
         mark = len(hw.messages)
         await hw.wait(lambda m: m.speed > 0.5 and len(hw.messages) > mark, 30, "still driving")

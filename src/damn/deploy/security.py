@@ -22,6 +22,12 @@ their owners:
 - ``hw/**``: bridges and the simulator (roles ``bridge``, ``sim``);
 - ``estop``: the CLI and the supervisor (and a process that declares it).
 
+Queryables and liveliness tokens are owned the same way (:func:`denied_answers`,
+:func:`denied_tokens`): a node answers on its own ``node/<role>/<name>`` and
+``engage/<role>/<name>`` and declares only its own ``alive/<role>/<name>``; the mode
+manager answers ``weights/**`` and ``modes/**``; a host's supervisor its
+``agent/<host>/ctl``, the supervisors ``estop/state``.
+
 The process of a ``group`` connects as the group's name and owns what its nodes own.
 
 Everything else stays allowed. Zenoh's deny rules win over allow rules (even a
@@ -50,6 +56,8 @@ from damn.deploy.spec import Deployment, DeploymentError
 from damn.settings import TlsSettings
 
 MESSAGES = ["put", "delete"]
+ANSWER_MESSAGES = ["declare_queryable", "reply"]
+TOKEN_MESSAGES = ["liveliness_token"]
 SECRET_MIN_BYTES = 16
 OWNED_ROLES_HW = ("bridge", "sim")  # who may put on hw/** (actuator and odometry interfaces)
 
@@ -135,9 +143,9 @@ def principals(dep: Deployment, host: str) -> list[str]:
 def members_of(dep: Deployment, user: str) -> set[str]:
     """The processes a user stands for: a group's user its nodes, a router's its
     host's principals, any other user itself."""
-    if user.startswith("router@"):
+    if user.startswith("router@"):  # and itself: each host's router is a node too
         host = user.removeprefix("router@")
-        return {m for u in principals(dep, host) for m in members_of(dep, u)}
+        return {user} | {m for u in principals(dep, host) for m in members_of(dep, u)}
     grouped = {p.name for p in dep.process if p.group == user}
     return grouped or {user}
 
@@ -186,10 +194,50 @@ def _families(
     ]
 
 
-def denied(dep: Deployment, members: set[str], pubs: Mapping[str, Publishes]) -> list[str]:
-    """The key expressions a user standing for ``members`` may not put on."""
+def _answer_families(
+    dep: Deployment, pubs: Mapping[str, Publishes]
+) -> list[tuple[str, list[tuple[str, str]]]]:
+    """Each family of keys that processes answer queries on (queryables), with owners:
+    a node's status (``node/<role>/<name>``) and a MAVLink bridge's re-engagement
+    (``engage/<role>/<name>``) its own; the weight tables and mode control the mode
+    manager's; a host's control (``agent/<host>/ctl``) and ``estop/state`` the
+    supervisors'. Each host's router is the node ``router`` too."""
+    pre = f"damn/{dep.namespace}"
+    node: list[tuple[str, str]] = []
+    engage: list[tuple[str, str]] = []
+    weights: list[tuple[str, str]] = []
+    modes: list[tuple[str, str]] = []
+    for p in dep.process:
+        node.append((p.name, f"{pre}/node/*/{p.name}"))
+        engage.append((p.name, f"{pre}/engage/*/{p.name}"))
+        if any(k.startswith(f"{pre}/weights/") for k in pubs.get(p.name, Publishes("?")).keys):
+            weights.append((p.name, f"{pre}/weights/**"))
+            modes.append((p.name, f"{pre}/modes/**"))
+    for h in dep.hosts:
+        node.append((router_user(h), f"{pre}/node/router/router"))
+    return [
+        (f"{pre}/node/**", node),
+        (f"{pre}/engage/**", engage),
+        (f"{pre}/weights/**", weights),
+        (f"{pre}/modes/**", modes),
+        (f"{pre}/agent/**", [(supervisor_user(h), f"{pre}/agent/{h}/ctl") for h in dep.hosts]),
+        (f"{pre}/estop/**", [(supervisor_user(h), f"{pre}/estop/state") for h in dep.hosts]),
+    ]
+
+
+def _token_families(dep: Deployment) -> list[tuple[str, list[tuple[str, str]]]]:
+    """The liveliness tokens (``alive/<role>/<name>``): each node its own."""
+    pre = f"damn/{dep.namespace}"
+    owners = [(p.name, f"{pre}/alive/*/{p.name}") for p in dep.process]
+    owners += [(router_user(h), f"{pre}/alive/router/router") for h in dep.hosts]
+    return [(f"{pre}/alive/**", owners)]
+
+
+def _not_owned(families: list[tuple[str, list[tuple[str, str]]]], members: set[str]) -> list[str]:
+    """Of ``families``, the key expressions a user standing for ``members`` does not own:
+    a whole family where it owns nothing, else the other owners' keys."""
     out: list[str] = []
-    for family, owners in _families(dep, pubs):
+    for family, owners in families:
         mine = {e for o, e in owners if o in members}
         if not mine:
             out.append(family)
@@ -198,28 +246,54 @@ def denied(dep: Deployment, members: set[str], pubs: Mapping[str, Publishes]) ->
     return out
 
 
+def denied(dep: Deployment, members: set[str], pubs: Mapping[str, Publishes]) -> list[str]:
+    """The key expressions a user standing for ``members`` may not put on."""
+    return _not_owned(_families(dep, pubs), members)
+
+
+def denied_answers(dep: Deployment, members: set[str], pubs: Mapping[str, Publishes]) -> list[str]:
+    """The key expressions a user standing for ``members`` may not answer queries on."""
+    return _not_owned(_answer_families(dep, pubs), members)
+
+
+def denied_tokens(dep: Deployment, members: set[str]) -> list[str]:
+    """The liveliness tokens a user standing for ``members`` may not declare."""
+    return _not_owned(_token_families(dep), members)
+
+
 def access_control(dep: Deployment, host: str, pubs: Mapping[str, Publishes]) -> dict[str, Any]:
     """The ``access_control`` block of the router of ``host``: default allow, and per user
-    one deny rule (put and delete, ingress) on the protected keys it does not own."""
+    up to three deny rules (ingress): ``deny<i>``, put and delete on the protected keys it
+    does not own; ``answer<i>``, declaring a queryable or replying on the keys others
+    answer on; ``token<i>``, declaring another node's liveliness token."""
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     for user in users_of(dep, host):
-        keys = denied(dep, members_of(dep, user), pubs)
-        if not keys:
+        members = members_of(dep, user)
+        kinds = (
+            ("deny", MESSAGES, denied(dep, members, pubs)),
+            ("answer", ANSWER_MESSAGES, denied_answers(dep, members, pubs)),
+            ("token", TOKEN_MESSAGES, denied_tokens(dep, members)),
+        )
+        if not any(keys for _, _, keys in kinds):
             continue
         i = len(subjects)
-        rules.append(
-            {
-                "id": f"deny{i}",
-                "messages": list(MESSAGES),
-                "flows": ["ingress"],
-                "permission": "deny",
-                "key_exprs": keys,
-            }
-        )
+        ids = []
+        for kind, messages, keys in kinds:
+            if keys:
+                ids.append(f"{kind}{i}")
+                rules.append(
+                    {
+                        "id": ids[-1],
+                        "messages": list(messages),
+                        "flows": ["ingress"],
+                        "permission": "deny",
+                        "key_exprs": keys,
+                    }
+                )
         subjects.append({"id": f"user{i}", "usernames": [user]})
-        policies.append({"id": f"policy{i}", "rules": [f"deny{i}"], "subjects": [f"user{i}"]})
+        policies.append({"id": f"policy{i}", "rules": ids, "subjects": [f"user{i}"]})
     return {
         "enabled": True,
         "default_permission": "allow",
