@@ -568,3 +568,38 @@ async def test_record_and_replay_a_live_behavior(port: int, tmp_path: Path) -> N
             assert votes() == [("damn/replay/votes/turn/talker", d) for d in recorded]
         finally:
             counter.close()
+
+
+async def test_a_cancellation_that_comes_with_a_sample_still_ends_the_recorder(
+    tmp_path: Path,
+) -> None:
+    """The recorder waits for samples with a timeout (its next flush); a cancellation that
+    comes as a sample wakes it (the same loop step, give or take a few) must end it every
+    time. On Python
+    3.11 ``asyncio.wait_for`` returned the wait's result and dropped the cancellation:
+    the recorder went on and whoever awaited its end (a test's fixture) hung."""
+    net = MemoryNetwork()
+    pub_t = MemoryTransport(net)
+    pub = pub_t.publisher("damn/t/cmd/drive")
+    payload = encode(DriveCommand(source="d", seq=0, stamp_ns=STAMP, curvature=0, speed=1))
+    for steps in range(8):
+        rec_t = MemoryTransport(net)
+        stats = RecordStats(path=tmp_path / f"r{steps}.mcap", keyexpr="damn/t/**")
+        ready = asyncio.Event()
+        task = asyncio.create_task(
+            record(rec_t, "damn/t/**", stats.path, duration_s=None, max_messages=None,
+                   stats=stats, ready=ready)
+        )  # fmt: skip
+        await asyncio.wait_for(ready.wait(), 5)
+        pub.put(payload)  # one written: the recorder now waits with its flush as timeout
+        await wait_for(lambda s=stats: s.messages == 1, what="the first sample recorded")
+        await asyncio.sleep(0.01)  # it waits on its empty inbox
+        pub.put(payload)
+        for _ in range(steps):
+            await asyncio.sleep(0)
+        task.cancel()
+        done, _ = await asyncio.wait({task}, timeout=2.0)
+        assert done, f"the recorder went on after a cancellation {steps} loop steps after a sample"
+        assert task.cancelled()
+        rec_t.close()
+    pub_t.close()

@@ -107,8 +107,9 @@ class Datagram:
 
     async def recv(self, timeout: float) -> bytes | None:
         """The next datagram, or None after ``timeout`` seconds."""
-        try:
-            return await asyncio.wait_for(self.inbox.queue.get(), timeout)
+        try:  # asyncio.timeout, not wait_for: that can swallow a cancellation (damn.record)
+            async with asyncio.timeout(timeout):
+                return await self.inbox.queue.get()
         except TimeoutError:
             return None
 

@@ -725,5 +725,6 @@ class ViscaDriver(HeadDriverBase):
             wake_at = next_poll
             if self._target is not None and self._target != self._acked:
                 wake_at = min(wake_at, max(self._retry_at, time.monotonic()))
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), max(0.0, wake_at - time.monotonic()))
+            with contextlib.suppress(TimeoutError):  # not wait_for: see damn.record
+                async with asyncio.timeout(max(0.0, wake_at - time.monotonic())):
+                    await self._wake.wait()

@@ -393,8 +393,12 @@ async def record(
                         if dirty:
                             waits.append(last_flush + flush_interval_s - now)
                         timeout = max(0.0, min(waits)) if waits else None
+                        # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a
+                        # cancellation that comes as a sample does, and the recorder (and
+                        # whoever awaits its end) would go on forever.
                         with contextlib.suppress(TimeoutError):
-                            await asyncio.wait_for(sub.inbox.wait_nonempty(), timeout)
+                            async with asyncio.timeout(timeout):
+                                await sub.inbox.wait_nonempty()
                         since_yield = 0
                         continue
                     key, payload = item

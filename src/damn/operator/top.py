@@ -385,8 +385,9 @@ async def run_top(
             ) as live,
         ):
             while not quit_.is_set():
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(quit_.wait(), interval)
+                with contextlib.suppress(TimeoutError):  # not wait_for: see damn.record
+                    async with asyncio.timeout(interval):
+                        await quit_.wait()
                 if quit_.is_set():
                     break
                 live.update(render(await mon.snapshot()), refresh=True)

@@ -498,8 +498,9 @@ class LiveView:
                 item = sub.inbox.recv_nowait()
                 if item is None:
                     wait = None if not dirty else max(0.0, last + self.scene_period - loop.time())
-                    with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(sub.inbox.wait_nonempty(), wait)
+                    with contextlib.suppress(TimeoutError):  # not wait_for: see damn.record
+                        async with asyncio.timeout(wait):
+                            await sub.inbox.wait_nonempty()
                 else:
                     dirty = self.take(*item) or dirty
                     if self.stats.samples % 256 == 0:
