@@ -190,6 +190,20 @@ def test_stuck_needs_both_no_progress_and_a_held_stop() -> None:
         assert w.check("road") == []
 
 
+def test_stopped_at_the_goal_is_arrived_not_stuck() -> None:
+    """goal_approach holds the speed at zero on the goal: that is the mission's end, not
+    a lack of progress (the demo under `damn up` backed out and came back for ever)."""
+    w = Watch(ModesSpec.model_validate(WATCHED))
+    assert _stall(w, "approach", 0.0, 0.0, x=39.4) == ["near_goal"]  # the 6 m zone
+    assert _stall(w, "approach", 0.1, 30.0, x=39.4) == []  # stopped 0.6 m from the goal
+    assert w.recoveries == 0
+    assert _stall(w, "approach", 30.1, 40.0, x=38.8) == ["stuck"]  # 1.2 m: short of it
+    short = {**WATCHED, "recovery": {**WATCHED["recovery"], "arrived_m": 0.5}}
+    w = Watch(ModesSpec.model_validate(short))
+    assert _stall(w, "approach", 0.0, 0.0, x=39.4) == ["near_goal"]
+    assert _stall(w, "approach", 0.1, 10.0, x=39.4) == ["stuck"]
+
+
 def test_recovery_hands_back_after_backing_out_or_on_timeout() -> None:
     w = Watch(ModesSpec.model_validate(WATCHED))
     assert _stall(w, "road", 0.0, 4.0)[-1] == "stuck"

@@ -69,7 +69,8 @@ class Recovery(BaseModel):
 
     Stuck: in any other mode, the distance to ``goal`` shrank by less than
     ``progress_m`` over the last ``stall_s`` while the speed arbiter's command
-    stayed at or below ``stopped_speed`` for the last ``stopped_s``. Recovered:
+    stayed at or below ``stopped_speed`` for the last ``stopped_s``, farther than
+    ``arrived_m`` from the goal (stopped within it, the vehicle has arrived). Recovered:
     the vehicle moved ``back_m`` from where recovery began, or ``timeout_s``
     passed; the manager returns to the mode it left.
     """
@@ -83,6 +84,7 @@ class Recovery(BaseModel):
     stopped_s: float = Field(2.0, gt=0, allow_inf_nan=False)
     stopped_speed: float = Field(0.05, ge=0, allow_inf_nan=False)
     back_m: float = Field(1.2, gt=0, allow_inf_nan=False)
+    arrived_m: float = Field(1.0, ge=0, allow_inf_nan=False)
     timeout_s: float = Field(10.0, gt=0, allow_inf_nan=False)
     speed_arbiter: str = "speed"
 
@@ -208,7 +210,7 @@ class Watch:
         (t0, d0), (t1, d1) = self._dist[0], self._dist[-1]
         if t1 - t0 < rec.stall_s or self._t - self._stopped_since < rec.stopped_s:
             return None
-        if d0 - d1 >= rec.progress_m:
+        if d0 - d1 >= rec.progress_m or d1 <= rec.arrived_m:
             return None
         return (
             f"{d0 - d1:+.2f} m toward the goal in {t1 - t0:.1f} s, speed held at zero "
