@@ -242,10 +242,14 @@ def test_a_groups_user_owns_what_its_nodes_own(tmp_path: Path) -> None:
     with pytest.raises(DeploymentError, match=r"process\[0\].group: no ':' with \[security\]"):
         parse_deployment(colon)
     acl = access_control(dep, "localhost", pubs)
-    by_user = {
-        s["usernames"][0]: r["key_exprs"]
-        for s, r in zip(acl["subjects"], acl["rules"], strict=True)
+    rules = {r["id"]: r["key_exprs"] for r in acl["rules"]}
+    by_user = {  # the put rule (deny<i>) of each user
+        s["usernames"][0]: rules[f"deny{s['id'].removeprefix('user')}"] for s in acl["subjects"]
     }
+    answers = {s["usernames"][0]: rules[f"answer{s['id'].removeprefix('user')}"]
+               for s in acl["subjects"]}  # fmt: skip
+    assert "damn/t/node/*/b2" in answers["g"]  # another node's status: denied
+    assert "damn/t/node/*/b1" not in answers["g"]  # its own node's: allowed
     assert "damn/t/votes/*/b2" in by_user["g"]  # another behavior's votes: denied
     assert "damn/t/votes/*/b1" not in by_user["g"]  # its own node's: allowed
     assert "damn/t/cmd/**" not in by_user["g"]  # its arbiter's commands: allowed
