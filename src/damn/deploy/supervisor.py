@@ -518,20 +518,23 @@ class Supervisor:
         """Start this host's router (with a hub), join the bus, start every process."""
         self.log_dir.mkdir(parents=True, exist_ok=True)
         router_settings = self._router_settings()
+        # The router first, then the processes once it accepts connections: 20
+        # interpreters started beside it competed with it for the CPU and delayed the
+        # run file (written once start() returns) to 7-9 s on 2 cores. When no more
+        # processes than cores start with it (a group), they start beside it: their
+        # imports overlap the router's start-up, and their sessions wait for it.
+        procs = self.dep.processes_on(self.host)
+        count = len({p.group or f"process:{p.name}" for p in procs})  # OS processes
+        beside = router_settings is not None and count + 1 <= (os.cpu_count() or 1)
         try:
             if router_settings is not None:
-                # The router first: started after it, the processes do not compete with
-                # it for the CPU, and the run file (written once start() returns) comes
-                # early (started beside it, 20 interpreters delayed it to 7-9 s).
                 await self._start_router(router_settings)
+                if beside:
+                    await self._start_processes(procs)
                 await self._wait_router()
             self.transport = open_zenoh(self.child_settings())
-            for spec in self.dep.processes_on(self.host):
-                self.children[spec.name] = Child(spec=spec, role="?")
-                await self.start_child(spec.name)
-            for child in self.children.values():
-                if child.role == "?":
-                    child.role = self._role_of(child.spec)
+            if not beside:
+                await self._start_processes(procs)
         except BaseException:
             await self.shutdown()  # nothing started stays behind
             raise
@@ -541,6 +544,17 @@ class Supervisor:
         self._bg.append(asyncio.ensure_future(self._watch_health()))
         self._bg.append(asyncio.ensure_future(self._hold_estop()))
         self._bg.append(asyncio.ensure_future(self._monitor()))
+
+    async def _start_processes(self, procs: list[ProcessSpec]) -> None:
+        """Start the host's processes; then look up their roles (importing each entry's
+        module takes time the processes need not wait for)."""
+        for spec in procs:
+            self.children[spec.name] = Child(spec=spec, role="?")
+            await self.start_child(spec.name)
+        for spec in procs:
+            child = self.children[spec.name]
+            if child.role == "?":
+                child.role = self._role_of(spec)
 
     async def _monitor(self) -> None:
         while not self._stopping:
