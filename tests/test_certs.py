@@ -8,6 +8,7 @@ from typing import Any
 
 import pytest
 from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 
 from damn.deploy.certs import check_certs, write_certs
 from damn.deploy.security import tls_settings
@@ -79,8 +80,13 @@ def test_certs_name_each_host_and_its_address_and_chain_to_the_ca(tmp_path: Path
     # Another file over an existing one only with force; one host again keeps the CA.
     with pytest.raises(DeploymentError, match=r"exists \(host 'rover'\); --force"):
         write_certs(dep, ["rover"])
-    again = write_certs(dep, ["rover"], force=True)
+    again = write_certs(dep, ["rover"], force=True)  # the rover signed again, same CA
     assert set(again.hosts) == {"rover"}
+    assert again.ca.read_bytes() == w.ca.read_bytes()
+    assert [level for level, _ in check_certs(dep)] == ["ok", "ok"]  # base's still valid
+    renewed = write_certs(dep, ["rover"], force=True, new_ca=True)
+    assert renewed.ca.read_bytes() != ca.public_bytes(serialization.Encoding.PEM)
+    assert [level for level, _ in check_certs(dep)] == ["fail", "ok"]  # base: old CA
     with pytest.raises(DeploymentError, match=r"--host: unknown host 'nope'"):
         write_certs(dep, ["nope"])
 

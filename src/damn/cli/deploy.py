@@ -52,7 +52,10 @@ def certs(
         typer.Option("--host", help="Only this host's certificate (repeatable)."),
     ] = None,
     force: Annotated[
-        bool, typer.Option("--force", help="Write over existing files (a new CA too).")
+        bool, typer.Option("--force", help="Write over existing host files (same CA).")
+    ] = False,
+    new_ca: Annotated[
+        bool, typer.Option("--new-ca", help="A new CA (every host's files must be new too).")
     ] = False,
 ) -> None:
     """Write the deployment's CA and each host's certificate and key, where
@@ -64,7 +67,7 @@ def certs(
         from damn.deploy.certs import write_certs
     dep = _load(deployment)
     try:
-        w = write_certs(dep, host, force=force)
+        w = write_certs(dep, host, force=force, new_ca=new_ca)
     except DeploymentError as e:
         fail(str(e))
     typer.echo(f"CA: {w.ca} (its key {w.ca_key}: keep it off the hosts)")

@@ -85,10 +85,14 @@ def _load_ca(cert: Path, key: Path) -> tuple[x509.Certificate, ec.EllipticCurveP
     return ca, ca_key
 
 
-def write_certs(dep: Deployment, hosts: list[str] | None = None, force: bool = False) -> Written:
+def write_certs(
+    dep: Deployment, hosts: list[str] | None = None, force: bool = False, new_ca: bool = False
+) -> Written:
     """Write the CA (``security.tls.ca`` and its key beside it, ``*.key``; reused when
-    both exist) and the certificate and key of each of ``hosts`` (default: every host)
-    where ``security.tls`` says. An existing host file is refused unless ``force``."""
+    both exist, unless ``new_ca``) and the certificate and key of each of ``hosts``
+    (default: every host) where ``security.tls`` says. An existing host file is refused
+    unless ``force`` (signing a host again keeps the CA, so the other hosts' files stay
+    valid; a new CA invalidates every host's)."""
     if dep.security is None or dep.security.tls is None:
         raise DeploymentError("security.tls: not set in the deployment (nothing to write)")
     tls = dep.security.tls
@@ -99,13 +103,13 @@ def write_certs(dep: Deployment, hosts: list[str] | None = None, force: bool = F
     ca_path, ca_key_path = tls.ca, tls.ca.with_suffix(".key")
     now = datetime.datetime.now(datetime.UTC)
     start = now - datetime.timedelta(days=1)  # a host whose clock is a little behind
-    if ca_path.exists() and ca_key_path.exists() and not force:
+    if ca_path.exists() and ca_key_path.exists() and not new_ca:
         ca, ca_key = _load_ca(ca_path, ca_key_path)
     else:
         for p in (ca_path, ca_key_path):
-            if p.exists() and not force:
+            if p.exists() and not new_ca:
                 raise DeploymentError(
-                    f"security.tls.ca: {p} exists without its pair; --force makes a new CA"
+                    f"security.tls.ca: {p} exists without its pair; --new-ca makes a new CA"
                 )
         ca_path.parent.mkdir(parents=True, exist_ok=True)
         ca_key = ec.generate_private_key(ec.SECP256R1())
@@ -135,7 +139,7 @@ def write_certs(dep: Deployment, hosts: list[str] | None = None, force: bool = F
             )
             .sign(ca_key, hashes.SHA256())
         )
-        _write_private(ca_key_path, _pem_key(ca_key), force)
+        _write_private(ca_key_path, _pem_key(ca_key), new_ca)
         ca_path.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     out: dict[str, tuple[Path, Path]] = {}
     for h in names:
