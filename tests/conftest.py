@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import multiprocessing.process
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -211,6 +212,19 @@ def child_env(settings: ZenohSettings, ns: str = "test", **extra: str) -> dict[s
     env["PYTHONUNBUFFERED"] = "1"
     env.update(extra)
     return env
+
+
+def terminate(proc: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
+    """End a process this test started, by its pid: SIGTERM, then SIGKILL if it has not
+    exited within ``timeout``; reaped either way."""
+    if proc.poll() is not None:
+        return
+    os.kill(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=timeout)
 
 
 class Procs:

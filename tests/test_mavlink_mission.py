@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -24,7 +23,7 @@ from damn.deploy import load_deployment
 from damn.deploy.supervisor import Supervisor
 from damn.messages import VehicleState
 
-from .conftest import wait_for
+from .conftest import terminate, wait_for
 from .harness import Collector, free_udp_port, rover_log
 
 pytestmark = pytest.mark.integration
@@ -67,13 +66,7 @@ def rover(port: int, log: Path, out: Path) -> Iterator[subprocess.Popen[bytes]]:
     try:
         yield proc
     finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=5)
+        terminate(proc, 5)
 
 
 def distance_to_goal(s: VehicleState) -> float:

@@ -15,7 +15,6 @@ import asyncio
 import contextlib
 import json
 import math
-import os
 import secrets
 import signal
 import subprocess
@@ -31,7 +30,7 @@ from bridges.drivers.ros2 import ODOMETRY, TWIST, TWIST_STAMPED, Ros2Driver, enc
 
 from damn.messages import VehicleState
 
-from .conftest import free_port, wait_for
+from .conftest import free_port, terminate, wait_for
 from .harness import Collector, open_cluster
 from .test_bridge import bridge_info, drive_forever
 
@@ -270,13 +269,7 @@ def ros_node(tmp: Path, listen: str, domain: int, message: str) -> Iterator[Path
     try:
         yield out
     finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(timeout=10)
+        terminate(proc, 10)
 
 
 def lines(path: Path) -> list[dict[str, Any]]:
