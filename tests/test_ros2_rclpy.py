@@ -198,6 +198,33 @@ def publish_drive(ns: Namespace, env: dict[str, str], repeat: int) -> None:
     )
 
 
+async def stop_then_move(
+    ns: Namespace,
+    env: dict[str, str],
+    log: Path,
+    failed: Callable[[], bool],
+    repeat: int,
+    what: str,
+) -> dict[str, Any]:
+    """The idle bridge commands a stop every cycle (zero ``what`` messages arrive over
+    DDS at the ROS 2 side logging to ``log``); with ``repeat`` drive commands published,
+    a moving one arrives: linear.x and angular.z only. Returns it."""
+    await wait_for(
+        lambda: failed() or any(is_zero(t) for t in twists(log)),
+        timeout=30,
+        what=f"stop {what} from the idle bridge",
+    )
+    publish_drive(ns, env, repeat)
+    await wait_for(
+        lambda: failed() or any(is_moving(t) for t in twists(log)),
+        timeout=30,
+        what=f"{what} linear.x 1.0, angular.z 0.2 at the ROS 2 side",
+    )
+    moving = next(t for t in twists(log) if is_moving(t))
+    assert (moving["ly"], moving["lz"], moving["ax"], moving["ay"]) == (0, 0, 0, 0)
+    return moving
+
+
 def test_rclpy_missing_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(ros2, "rclpy_available", lambda: False)
     with pytest.raises(ValueError, match="install the ros2-rclpy extra") as e:
@@ -275,20 +302,7 @@ async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path
         }
         bridge_log, bridge_failed = spawn_bridge(ns, params, peer_env)
 
-        # The idle bridge commands a stop every cycle: zero Twists arrive over DDS.
-        await wait_for(
-            lambda: bridge_failed() or any(is_zero(t) for t in twists(sub_log)),
-            timeout=30,
-            what="stop Twists from the idle bridge",
-        )
-        publish_drive(ns, peer_env, 60)
-        await wait_for(
-            lambda: bridge_failed() or any(is_moving(t) for t in twists(sub_log)),
-            timeout=30,
-            what="Twist linear.x 1.0, angular.z 0.2 at the ROS 2 subscriber",
-        )
-        moving = next(t for t in twists(sub_log) if is_moving(t))
-        assert (moving["ly"], moving["lz"], moving["ax"], moving["ay"]) == (0, 0, 0, 0)
+        await stop_then_move(ns, peer_env, sub_log, bridge_failed, 60, "Twist")
         pub = ns.procs["pub"]
         await wait_for(lambda: pub.poll() is not None, timeout=30, what="publisher done")
         assert pub.wait() == 0, (tmp_path / "pub.log").read_text()
@@ -414,19 +428,7 @@ async def test_twist_stamped_out_and_odometry_back_through_rclpy(tmp_path: Path)
         }
         bridge_log, bridge_failed = spawn_bridge(ns, params, peer_env)
 
-        await wait_for(
-            lambda: bridge_failed() or any(is_zero(t) for t in twists(node_log)),
-            timeout=30,
-            what="stop TwistStamped from the idle bridge",
-        )
-        publish_drive(ns, peer_env, 40)
-        await wait_for(
-            lambda: bridge_failed() or any(is_moving(t) for t in twists(node_log)),
-            timeout=30,
-            what="TwistStamped linear.x 1.0, angular.z 0.2 at the ROS 2 node",
-        )
-        moving = next(t for t in twists(node_log) if is_moving(t))
-        assert (moving["ly"], moving["lz"], moving["ax"], moving["ay"]) == (0, 0, 0, 0)
+        moving = await stop_then_move(ns, peer_env, node_log, bridge_failed, 40, "TwistStamped")
         assert moving["frame_id"] == "base_footprint"
         assert moving["stamp_ns"] > 1_600_000_000 * 10**9  # the bridge's clock, epoch ns
         stamps = [t["stamp_ns"] for t in twists(node_log)]
