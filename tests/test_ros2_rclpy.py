@@ -156,6 +156,16 @@ def is_zero(t: dict[str, Any]) -> bool:
 # =========================================================================== unit: configuration
 
 
+def envs(port: int, domain: str) -> tuple[dict[str, str], dict[str, str], dict[str, str]]:
+    """The environments of one test: the ROS 2 side's (``ROS_DOMAIN_ID``), the hub's and
+    a damn peer's (Zenoh on the namespace's loopback at ``port``)."""
+    base = dict(os.environ)
+    base.update(PYTHONUNBUFFERED="1", ROS_DOMAIN_ID=domain, DAMN_NS=NS, DAMN_LOG="INFO")
+    hub_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port, hub=True).to_env()}
+    peer_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port).to_env()}
+    return base, hub_env, peer_env
+
+
 def spawn_bridge(
     ns: Namespace, params: dict[str, Any], env: dict[str, str]
 ) -> tuple[Path, Callable[[], bool]]:
@@ -280,10 +290,7 @@ async def test_bridge_drives_a_real_ros2_subscriber_through_rclpy(tmp_path: Path
     pytest.importorskip("geometry_msgs", reason="needs the ros2-rclpy extra (geometry_msgs)")
     port = free_port()  # any port: the namespace has its own loopback
     domain = str(1 + secrets.randbelow(100))
-    base = dict(os.environ)
-    base.update(PYTHONUNBUFFERED="1", ROS_DOMAIN_ID=domain, DAMN_NS=NS, DAMN_LOG="INFO")
-    hub_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port, hub=True).to_env()}
-    peer_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port).to_env()}
+    base, hub_env, peer_env = envs(port, domain)
     script = tmp_path / "sub.py"
     script.write_text(SUBSCRIBER)
 
@@ -401,10 +408,7 @@ async def test_twist_stamped_out_and_odometry_back_through_rclpy(tmp_path: Path)
     pytest.importorskip("nav_msgs", reason="needs nav_msgs (ros-kilted-nav-msgs)")
     port = free_port()
     domain = str(101 + secrets.randbelow(100))
-    base = dict(os.environ)
-    base.update(PYTHONUNBUFFERED="1", ROS_DOMAIN_ID=domain, DAMN_NS=NS, DAMN_LOG="INFO")
-    hub_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port, hub=True).to_env()}
-    peer_env = {**base, "DAMN_ZENOH": ZenohSettings.loopback(port).to_env()}
+    base, hub_env, peer_env = envs(port, domain)
     script = tmp_path / "base_controller.py"
     script.write_text(STAMPED_NODE)
 
