@@ -241,9 +241,22 @@ def _stat_fields(path: str) -> list[str]:
 
 
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process (all threads), in seconds."""
-    f = _stat_fields(f"/proc/{pid}/stat")
-    return (int(f[11]) + int(f[12])) / CLK_TCK
+    """CPU time of a process (its live threads), in seconds, to the nanosecond: the sum of
+    each thread's ``schedstat`` run time. ``stat``'s user + system time counts in clock
+    ticks (10 ms): a quiet process measured over a one-second window read 0.0 (used
+    where ``schedstat`` is missing)."""
+    try:
+        total = 0
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with (
+                contextlib.suppress(FileNotFoundError),  # a thread that just ended
+                open(f"/proc/{pid}/task/{tid}/schedstat") as sched,
+            ):
+                total += int(sched.read().split()[0])
+        return total / 1e9
+    except (FileNotFoundError, IndexError, ValueError):
+        f = _stat_fields(f"/proc/{pid}/stat")
+        return (int(f[11]) + int(f[12])) / CLK_TCK
 
 
 def thread_cpu(pid: int) -> dict[str, float]:
