@@ -14,6 +14,8 @@ SRC = Path(damn.__file__).resolve().parent
 # submodules share its layer. A module may import modules of its own layer or below,
 # never above. damn/__init__.py's docstring lists the same table.
 LAYERS: dict[str, int] = {
+    "kinds": 1,
+    "arcs": 1,
     "spaces": 1,
     "fusion": 1,
     "geometry": 1,
@@ -22,6 +24,7 @@ LAYERS: dict[str, int] = {
     "extras": 1,
     "version": 1,
     "scenarios": 1,
+    "wire": 2,
     "messages": 2,
     "topics": 2,
     "wiring": 2,

@@ -4,11 +4,12 @@ Layers, bottom to top; a module imports only from layers below it
 (``tests/test_layering.py`` checks this, and ruff keeps ``zenoh`` inside
 ``damn.transport.zenoh_session``):
 
-1. ``spaces``, ``fusion``, ``geometry``, ``camera``, ``figure3``, ``version``, ``scenarios``, ``extras`` —
-   pure numpy: command spaces, fusion math, plane and camera-footprint geometry; the bundled
+1. ``kinds``, ``spaces``, ``arcs``, ``fusion``, ``geometry``, ``camera``, ``figure3``, ``version``, ``scenarios``, ``extras`` —
+   pure numpy: the registry of command-space kinds, command
+   spaces, arc geometry, fusion math, plane and camera-footprint geometry; the bundled
    scenario files; which optional dependency (extra) a feature needs.
-2. ``messages``, ``topics``, ``wiring`` — msgspec wire types, the key-expression scheme,
-   declared ports.
+2. ``wire``, ``messages``, ``topics``, ``wiring`` — the message base, its registry and
+   codecs; msgspec wire types; the key-expression scheme; declared ports.
 3. ``settings``, ``transport`` — Zenoh settings; bytes on keys: Zenoh, and in-memory.
 4. ``clock``, ``bus``, ``node``, ``group`` — typed pub/sub, the node runtime
    (one node a process, or several in one group process).

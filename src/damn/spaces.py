@@ -3,8 +3,9 @@
 A DAMN behavior does not send a single command; it sends one vote in [-1, +1] for every
 option of a discrete command space (Rosenblatt, "DAMN Arbiters", Turn Arbiter). This module
 describes those spaces (:class:`CommandSpace`, :func:`curvature_space`, :func:`speed_space`,
-and the 2-D :class:`GridSpace` / :func:`grid_space` for arbiters that choose two commands
-jointly, e.g. curvature x speed) and provides the small numerical tools behaviors use to turn
+the 2-D :class:`GridSpace` / :func:`grid_space` for arbiters that choose two commands
+jointly, e.g. curvature x speed, and :class:`Space`, any number of axes of any registered
+kind, :mod:`damn.kinds`) and provides the small numerical tools behaviors use to turn
 what they perceive into votes:
 
 * :func:`bump` and :func:`bump2d` -- a smooth preference centered on a desired command (goal
@@ -27,12 +28,15 @@ from typing import Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from damn.arcs import arc_collision_distances
 from damn.geometry import points_to_vehicle_frame
+from damn.kinds import kind_info
 
 __all__ = [
     "KNOWN_KINDS",
     "CommandSpace",
     "GridSpace",
+    "Space",
     "arc_collision_distances",
     "bump",
     "bump2d",
@@ -44,15 +48,10 @@ __all__ = [
     "speed_space",
 ]
 
-#: The command-space kinds an arbiter understands: steering curvature (1/m), speed (m/s),
-#: and a camera head's pan and tilt (rad, as in PanTiltCommand).
+#: The built-in command-space kinds: steering curvature (1/m), speed (m/s), and a camera
+#: head's pan and tilt (rad, as in PanTiltCommand). The list is open: a package registers
+#: more with :func:`damn.kinds.register_kind`, and :func:`damn.kinds.known_kinds` lists all.
 KNOWN_KINDS: Final[frozenset[str]] = frozenset({"curvature", "speed", "pan", "tilt"})
-
-# Upper bound on the number of float64 elements materialized at once by
-# arc_collision_distances (about 32 MB); larger problems are processed in chunks.
-_MAX_CHUNK_ELEMENTS: Final[int] = 4_000_000
-# Bisection steps refining a contact inside one sampling interval (interval / 2**30).
-_BISECT_STEPS: Final[int] = 30
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,10 +60,11 @@ class CommandSpace:
 
     Use one instance per arbiter (e.g. the turn arbiter's curvatures, the speed arbiter's
     speeds); every behavior voting to that arbiter must send exactly ``n`` votes, vote ``i``
-    being for option ``values[i]``. ``kind`` is ``"curvature"`` (``lo``/``hi`` in 1/m) or
-    ``"speed"`` (in m/s). Options run from ``lo`` to ``hi`` inclusive.
+    being for option ``values[i]``. ``kind`` is a registered kind (:mod:`damn.kinds`):
+    ``"curvature"`` (``lo``/``hi`` in 1/m), ``"speed"`` (in m/s), ``"pan"``/``"tilt"``
+    (rad) or one a package registered. Options run from ``lo`` to ``hi`` inclusive.
 
-    Invariants (checked in ``__post_init__``): ``kind`` is known, ``lo`` and ``hi`` are
+    Invariants (checked in ``__post_init__``): ``kind`` is registered, ``lo`` and ``hi`` are
     finite with ``lo < hi``, and ``n >= 2``; so ``step > 0`` and ``values`` is strictly
     increasing with ``values[0] == lo`` and ``values[-1] == hi``.
     """
@@ -75,10 +75,7 @@ class CommandSpace:
     n: int
 
     def __post_init__(self) -> None:
-        if self.kind not in KNOWN_KINDS:
-            raise ValueError(
-                f"unknown command space kind {self.kind!r}; expected one of {sorted(KNOWN_KINDS)}"
-            )
+        kind_info(self.kind)  # ValueError naming the registered kinds
         if isinstance(self.n, bool) or not isinstance(self.n, int | np.integer):
             raise ValueError(f"n must be an integer number of options, got {self.n!r}")
         if self.n < 2:
@@ -274,6 +271,115 @@ def grid_space(x: CommandSpace | None = None, y: CommandSpace | None = None) -> 
     return GridSpace(curvature_space() if x is None else x, speed_space() if y is None else y)
 
 
+MAX_AXES: Final[int] = 4
+"""The most axes a :class:`Space` may have (the wire allows as many; a fused n-D array
+of more than four axes is rarely what a behavior author meant)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Space:
+    """A command space of any number of axes: every combination of their options.
+
+    The axes are 1-D :class:`CommandSpace` s of distinct registered kinds (a command names
+    its values by kind: ``{"heading": 0.3, "speed": 1.2}``). Votes over a space are an
+    array of shape :attr:`shape`, indexed ``votes[i0, i1, ...]``; flattened row-major
+    (numpy's "C" order), as they travel in :class:`~damn.messages.Votes`. A 1-D space is
+    one axis, a :class:`GridSpace` is the 2-D case (``Space.of(grid)``).
+
+    Invariants (checked in ``__post_init__``): 1 to :data:`MAX_AXES` axes, each a
+    CommandSpace, no kind twice.
+    """
+
+    axes: tuple[CommandSpace, ...]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.axes, tuple):
+            object.__setattr__(self, "axes", tuple(self.axes))
+        if not 1 <= len(self.axes) <= MAX_AXES:
+            raise ValueError(f"a space has 1 to {MAX_AXES} axes, got {len(self.axes)}")
+        for i, axis in enumerate(self.axes):
+            if not isinstance(axis, CommandSpace):
+                raise ValueError(f"axis {i} must be a CommandSpace, got {axis!r}")
+        kinds = [a.kind for a in self.axes]
+        twice = sorted({k for k in kinds if kinds.count(k) > 1})
+        if twice:
+            raise ValueError(f"a space names each kind once; {twice[0]!r} is on two axes")
+
+    @classmethod
+    def of(cls, value: object) -> Space:
+        """A Space from a Space, a CommandSpace (one axis), a GridSpace (x, y), or a list
+        of axes, each a CommandSpace or a table ``{kind, lo, hi, n}`` (a deployment's
+        ``space = [{kind = "heading", lo = -3.14, hi = 3.14, n = 72}, ...]``)."""
+        if isinstance(value, Space):
+            return value
+        if isinstance(value, CommandSpace):
+            return cls((value,))
+        if isinstance(value, GridSpace):
+            return cls((value.x, value.y))
+        if isinstance(value, list | tuple):
+            axes: list[CommandSpace] = []
+            for i, a in enumerate(value):
+                if isinstance(a, CommandSpace):
+                    axes.append(a)
+                elif isinstance(a, dict):
+                    extra = set(a) - {"kind", "lo", "hi", "n"}
+                    if extra or not {"kind", "lo", "hi", "n"} <= set(a):
+                        raise ValueError(
+                            f"space[{i}] needs exactly kind, lo, hi and n, got {sorted(a)}"
+                        )
+                    axes.append(
+                        CommandSpace(str(a["kind"]), float(a["lo"]), float(a["hi"]), a["n"])
+                    )
+                else:
+                    raise ValueError(f"space[{i}] must be a CommandSpace or a table, got {a!r}")
+            return cls(tuple(axes))
+        raise ValueError(f"not a command space: {value!r}")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The shape of one behavior's vote array over this space: each axis' ``n``."""
+        return tuple(int(a.n) for a in self.axes)
+
+    @property
+    def n(self) -> int:
+        """Total number of options (the length of one flattened vote array)."""
+        return math.prod(self.shape)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        """Each axis' kind, in axis order (the keys of a command's values)."""
+        return tuple(a.kind for a in self.axes)
+
+    @property
+    def mesh(self) -> tuple[NDArray[np.float64], ...]:
+        """The command of every option, one array of :attr:`shape` per axis
+        (``np.meshgrid(..., indexing="ij")``): ``votes = f(*space.mesh)``."""
+        grids = np.meshgrid(*(a.values for a in self.axes), indexing="ij")
+        return tuple(np.asarray(g, dtype=np.float64) for g in grids)
+
+    def value_at(self, *position: float) -> tuple[float, ...]:
+        """The command at (possibly fractional) indices, one per axis, each clipped to
+        its axis (see :meth:`CommandSpace.value_at`)."""
+        if len(position) != len(self.axes):
+            raise ValueError(f"{len(position)} indices for a {len(self.axes)}-axis space")
+        return tuple(a.value_at(f) for a, f in zip(self.axes, position, strict=True))
+
+    def nearest_index(self, *values: float) -> tuple[int, ...]:
+        """The indices of the option nearest ``values`` (one per axis, clipped)."""
+        if len(values) != len(self.axes):
+            raise ValueError(f"{len(values)} values for a {len(self.axes)}-axis space")
+        return tuple(a.nearest_index(v) for a, v in zip(self.axes, values, strict=True))
+
+    def contains_value(self, *values: float) -> bool:
+        """True when each value lies in its axis' closed range (NaN never does)."""
+        return len(values) == len(self.axes) and all(
+            a.contains_value(v) for a, v in zip(self.axes, values, strict=True)
+        )
+
+    def __str__(self) -> str:
+        return " x ".join(f"{a.kind}[{a.lo:g}, {a.hi:g}]/{a.n}" for a in self.axes)
+
+
 def bump(space: CommandSpace, desired: float, width: float) -> NDArray[np.float64]:
     """Gaussian-shaped votes favoring ``desired``: ``2*exp(-(v - desired)^2 / (2*width^2)) - 1``.
 
@@ -370,138 +476,3 @@ def clearance_votes(
         frac = (d - stop_distance) / (safe_distance - stop_distance)
     # frac in [0, 1] maps linearly onto [-1, +1]; outside is clipped; NaN -> -1 (blocked).
     return clip_votes(2.0 * frac - 1.0)
-
-
-def _arc_points(
-    curvatures: NDArray[np.float64], s: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Positions (x, y), each of shape (K, S), after arc length ``s`` on each curvature.
-
-    Uses x = sin(k s)/k = s*sinc(k s/pi) and y = (1 - cos(k s))/k = (k s^2/2)*sinc(k s/(2 pi))^2,
-    which are exact, free of division by k, and reduce to the straight line (s, 0) at k = 0.
-    """
-    ks = curvatures[:, None] * s[None, :]
-    x = s[None, :] * np.sinc(ks / np.pi)
-    y = 0.5 * curvatures[:, None] * (s * s)[None, :] * np.sinc(ks / (2.0 * np.pi)) ** 2
-    return x, y
-
-
-def _min_clearance(
-    curvatures: NDArray[np.float64], s: NDArray[np.float64], obs: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Distance from the arc point of each curvature ``curvatures[m]`` at its own arc length
-    ``s[m]`` to the nearest obstacle; all arrays are (M,) except ``obs`` (N, 2)."""
-    ks = curvatures * s
-    x = s * np.sinc(ks / np.pi)
-    y = 0.5 * curvatures * s * s * np.sinc(ks / (2.0 * np.pi)) ** 2
-    dx = x[:, None] - obs[None, :, 0]
-    dy = y[:, None] - obs[None, :, 1]
-    return np.asarray(np.sqrt(np.min(dx * dx + dy * dy, axis=1)), dtype=np.float64)
-
-
-def _bisect_contact(
-    curvatures: NDArray[np.float64],
-    s_free: NDArray[np.float64],
-    s_hit: NDArray[np.float64],
-    obs: NDArray[np.float64],
-    radius: float,
-) -> NDArray[np.float64]:
-    """Refine the contact arc length inside [s_free, s_hit] for each curvature by bisection.
-
-    Invariant: the clearance at ``lo`` is > radius and at ``hi`` is <= radius. Returns ``lo``
-    (the last arc length known to be free), within ``(s_hit - s_free) / 2**_BISECT_STEPS`` of
-    the contact.
-    """
-    lo = s_free.copy()
-    hi = s_hit.copy()
-    for _ in range(_BISECT_STEPS):
-        mid = 0.5 * (lo + hi)
-        hit = _min_clearance(curvatures, mid, obs) <= radius
-        hi = np.where(hit, mid, hi)
-        lo = np.where(hit, lo, mid)
-    return lo
-
-
-def arc_collision_distances(
-    curvatures: ArrayLike,
-    obstacles_xy: ArrayLike,
-    *,
-    vehicle_radius: float,
-    max_distance: float,
-    step: float | None = None,
-) -> NDArray[np.float64]:
-    """Arc length (m) each curvature can be driven before an obstacle comes within reach.
-
-    The vehicle is a disc of radius ``vehicle_radius`` (m) at the origin heading along +x
-    (use :func:`points_to_vehicle_frame` for world-frame obstacles). For each curvature ``k``
-    (1/m; positive turns LEFT, toward +y) the center follows ``x = sin(k s)/k``,
-    ``y = (1 - cos(k s))/k`` (the straight line ``y = 0`` for ``k = 0``). The result is the
-    arc length ``s`` at which some obstacle point first lies within ``vehicle_radius`` of the
-    center, or ``max_distance`` if none does within ``max_distance``; an obstacle already
-    within reach gives 0.
-
-    The arc is sampled every ``step`` m (default ``vehicle_radius / 2``); the first blocked
-    sample is then refined by bisection against the exact arc, and the last arc length known
-    to be free is returned (conservative by well under a millimeter). Because of sampling, an
-    obstacle that only grazes the path between two samples can be missed, but only if it never
-    comes closer than ``sqrt(vehicle_radius^2 - (h/2)^2)`` for sample spacing ``h`` (about 97%
-    of the radius with the default step). Feed the result to :func:`clearance_votes` to get
-    obstacle-avoidance votes.
-
-    ``curvatures`` is a scalar or 1-D array (K,); ``obstacles_xy`` is (N, 2) in meters (N may
-    be 0). Returns a (K,) float64 array. Raises ValueError on bad shapes or non-finite input.
-    """
-    ks = np.atleast_1d(np.asarray(curvatures, dtype=np.float64))
-    if ks.ndim != 1:
-        raise ValueError(f"curvatures must be a scalar or 1-D array, got shape {ks.shape}")
-    if not np.all(np.isfinite(ks)):
-        raise ValueError("curvatures must be finite")
-    obs = np.asarray(obstacles_xy, dtype=np.float64)
-    if obs.size == 0:
-        obs = obs.reshape(0, 2)
-    if obs.ndim != 2 or obs.shape[1] != 2:
-        raise ValueError(f"obstacles_xy must have shape (N, 2), got {obs.shape}")
-    if not np.all(np.isfinite(obs)):
-        raise ValueError("obstacles_xy must be finite")
-    if not (math.isfinite(vehicle_radius) and vehicle_radius > 0.0):
-        raise ValueError(f"vehicle_radius must be positive and finite, got {vehicle_radius!r}")
-    if not (math.isfinite(max_distance) and max_distance > 0.0):
-        raise ValueError(f"max_distance must be positive and finite, got {max_distance!r}")
-    h = vehicle_radius / 2.0 if step is None else float(step)
-    if not (math.isfinite(h) and h > 0.0):
-        raise ValueError(f"step must be positive and finite, got {step!r}")
-
-    result = np.full(ks.shape, float(max_distance), dtype=np.float64)
-    if obs.shape[0] == 0 or ks.size == 0:
-        return result
-
-    # Samples 0 = s_0 < s_1 < ... < s_{S-1} = max_distance, spacing <= h.
-    n_samples = math.ceil(max_distance / h) + 1
-    s = np.linspace(0.0, float(max_distance), n_samples, dtype=np.float64)
-    r = float(vehicle_radius)
-
-    per_curvature = n_samples * obs.shape[0]
-    chunk = max(1, _MAX_CHUNK_ELEMENTS // per_curvature)
-    for start in range(0, ks.size, chunk):
-        kc = ks[start : start + chunk]
-        x, y = _arc_points(kc, s)
-        # clearance[k, j] = distance from the path sample j of curvature k to the nearest
-        # obstacle point (shape (Kc, S)); computed per obstacle to bound memory.
-        clearance = np.full(x.shape, np.inf, dtype=np.float64)
-        obs_chunk = max(1, _MAX_CHUNK_ELEMENTS // max(1, x.size))
-        for o0 in range(0, obs.shape[0], obs_chunk):
-            o = obs[o0 : o0 + obs_chunk]
-            dx = x[:, :, None] - o[None, None, :, 0]
-            dy = y[:, :, None] - o[None, None, :, 1]
-            np.minimum(clearance, np.sqrt(np.min(dx * dx + dy * dy, axis=2)), out=clearance)
-        blocked = clearance <= r
-        hit_any = blocked.any(axis=1)
-        first = np.argmax(blocked, axis=1)  # first blocked sample (meaningful where hit_any)
-        out = np.full(kc.shape, float(max_distance), dtype=np.float64)
-        out[hit_any & (first == 0)] = 0.0  # already within reach at the start
-        refine = np.flatnonzero(hit_any & (first > 0))
-        if refine.size:
-            j = first[refine]
-            out[refine] = _bisect_contact(kc[refine], s[j - 1], s[j], obs, r)
-        result[start : start + chunk] = out
-    return result
