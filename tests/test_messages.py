@@ -29,6 +29,7 @@ from damn.messages import (
     BehaviorEntry,
     ClockTick,
     Codec,
+    Command,
     DriveCommand,
     EStop,
     GridVotes,
@@ -53,6 +54,7 @@ from damn.messages import (
     UtilityVotes,
     VehicleState,
     VoteHeader,
+    Votes,
     WeightTable,
     WireError,
     encode,
@@ -110,6 +112,22 @@ def grid_votes(draw: st.DrawFn) -> GridVotes:
     x, y = draw(spaces("curvature")), draw(spaces("speed"))
     votes = draw(f32_bytes(unit32, x.n * y.n))
     return GridVotes(header=draw(headers), x=x, y=y, votes=votes)
+
+
+kinds = st.from_regex(r"[a-z][a-z0-9_.-]{0,15}", fullmatch=True)
+
+
+@st.composite
+def any_votes(draw: st.DrawFn) -> Votes:
+    names = draw(st.lists(kinds, min_size=1, max_size=3, unique=True))
+    axes = [draw(spaces(k)) for k in names]
+    n = 1
+    for a in axes:
+        n *= a.n
+    if n > 4096:  # keep examples small
+        axes = [SpaceSpec(kind=a.kind, lo=a.lo, hi=a.hi, n=2) for a in axes]
+        n = 2 ** len(axes)
+    return Votes(header=draw(headers), axes=axes, votes=draw(f32_bytes(unit32, n)))
 
 
 @st.composite
@@ -184,6 +202,14 @@ reports = st.builds(
 )
 
 STRATEGIES: dict[str, st.SearchStrategy[Any]] = {
+    "Votes": any_votes(),
+    "Command": st.builds(
+        Command,
+        source=texts,
+        seq=i64,
+        stamp_ns=i64,
+        values=st.dictionaries(kinds, finite, min_size=1, max_size=4),
+    ),
     "TurnVotes": turn_votes(),
     "SpeedVotes": speed_votes(),
     "GridVotes": grid_votes(),
@@ -255,6 +281,15 @@ VOTES5 = pack_f32([-1.0, -0.5, 0.0, 0.5, 1.0])
 SQUARE = pack_f32([0, 0, 1, 0, 1, 1, 0, 1])
 
 SAMPLES: dict[str, Message] = {
+    "Votes": Votes(
+        header=HEADER,
+        axes=[
+            SpaceSpec(kind="heading", lo=-3.0, hi=3.0, n=5),
+            SpaceSpec(kind="speed", lo=0.0, hi=2.0, n=2),
+        ],
+        votes=pack_f32([-1.0, -0.5, 0.0, 0.25, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0]),
+    ),
+    "Command": Command(source="helm", seq=1, stamp_ns=5, values={"heading": 0.5, "speed": 1.0}),
     "TurnVotes": TurnVotes(header=HEADER, space=CURV, votes=VOTES5),
     "GridVotes": GridVotes(
         header=HEADER,
@@ -681,6 +716,10 @@ BAD_VALUES: list[tuple[str, tuple[Any, ...], Any, str]] = [
     ("TurnCommand", ("curvature",), NAN, "nonfinite"),
     ("SpeedCommand", ("speed",), INF, "nonfinite"),
     ("DriveCommand", ("speed",), NAN, "nonfinite"),
+    ("Command", ("values", "heading"), INF, "nonfinite"),
+    ("Votes", ("axes", 0, "kind"), "Heading!", "schema"),
+    ("Votes", ("axes", 1, "kind"), "heading", "schema"),
+    ("Votes", ("axes", 0, "n"), 6, "length"),
     ("PanTiltCommand", ("tilt",), -INF, "nonfinite"),
     ("WeightTable", ("weights", "avoid"), INF, "nonfinite"),
     ("WeightTable", ("default_weight",), NAN, "nonfinite"),
@@ -1070,7 +1109,8 @@ def test_unit_vote_fast_path_agrees_with_numpy(words: list[int], edges: list[int
     """The bit-pattern check of votes in [-1, +1] accepts exactly what max(|v|) <= 1 does."""
     import numpy as np
 
-    from damn.messages import WireError, _unit_votes
+    from damn.messages import WireError
+    from damn.messages import check_unit_votes as _unit_votes
 
     data = struct.pack(f"<{len(words) + len(edges)}I", *words, *edges)
     values = np.frombuffer(data, "<f4")
@@ -1125,7 +1165,8 @@ def test_unit_vote_check_on_both_paths(n: int, bad: float | None) -> None:
     """Below and above the size where the check switches from bit patterns to numpy."""
     import numpy as np
 
-    from damn.messages import WireError, _unit_votes, in_unit_range
+    from damn.messages import WireError, in_unit_range
+    from damn.messages import check_unit_votes as _unit_votes
 
     a = np.linspace(-1.0, 1.0, n)
     if bad is not None:

@@ -119,6 +119,8 @@ def wire_type(tp: Any) -> str:
         return "bool"
     if tp is bytes:
         return "bin"
+    if tp is Any:
+        return "any"
     if isinstance(tp, type) and issubclass(tp, msgspec.Struct):
         return f"map ({tp.__name__})"
     origin, args = typing.get_origin(tp), typing.get_args(tp)
@@ -274,6 +276,20 @@ def _m(type_: str, **fields: Any) -> dict[str, Any]:
 # field is given, with non-default values (exactly representable in float32 where
 # the value is a float, so that float32 scalars can be tested too).
 BUILT: dict[str, dict[str, Any]] = {
+    "Votes": _m(
+        "Votes",
+        header=HEADER,
+        axes=[{"kind": "heading", "lo": -3.0, "hi": 3.0, "n": 3}, SPEED3],
+        votes=f32(*(i / 9 for i in range(9))),
+    ),
+    "Command": _m(
+        "Command",
+        source="helm",
+        seq=4,
+        stamp_ns=1_700_000_000_200_000_000,
+        values={"heading": 0.5, "speed": 1.25},
+        instance="base:99",
+    ),
     "TurnVotes": _m("TurnVotes", header=HEADER, space=CURV5, votes=f32(-1, -0.5, 0, 0.5, 1)),
     "GridVotes": _m(
         "GridVotes", header=HEADER, x=CURV5, y=SPEED3, votes=f32(*(i / 15 for i in range(15)))
@@ -427,6 +443,8 @@ BUILT: dict[str, dict[str, Any]] = {
             }
         ],
         pose={"x": 1.5, "y": -0.25, "theta": 0.5, "frame": "odom"},
+        core="damn.arbiters.steer:TurnCore",
+        config={"bins": 5, "max_curvature": 0.125, "weights": {"avoid": 2.0}},
     ),
     "NodeStatus": _m(
         "NodeStatus",
@@ -717,6 +735,8 @@ def check_documented(obj: Any, wire: str, expected: Any, where: str) -> None:
         for k, v in obj.items():
             assert isinstance(k, str), where
             check_documented(v, m.group(1), expected[k], f"{where}[{k!r}]")
+    elif wire == "any":  # JSON-like data (a core's configuration): compared as plain data
+        assert obj == msgspec.to_builtins(expected), where
     else:
         py = PY_TYPES[wire]
         assert type(obj) is py, f"{where}: {type(obj).__name__}, documented {wire}"
