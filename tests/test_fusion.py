@@ -567,7 +567,7 @@ def test_fuser_edge_cases() -> None:
 
 
 def test_fuse_keeps_one_fuser_per_space_and_setting() -> None:
-    from damn.fusion import _fuser
+    from damn.fusion.line import _fuser
 
     space = curvature_space(n=K, max_curvature=0.1)
     assert _fuser(space, 1.0, True) is _fuser(space, 1.0, True)
@@ -583,7 +583,7 @@ def test_fuse_keeps_one_fuser_per_space_and_setting() -> None:
 def test_the_2d_weighted_sum_treats_every_option_alike() -> None:
     # Every column equal: every output equal, bit for bit (a BLAS product rounds its SIMD
     # blocks and tail columns differently, which would break fuse2d's exact mirror).
-    from damn.fusion import _weighted_sum
+    from damn.fusion.line import _weighted_sum
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 3, 5, 8, 13, 32, 100):

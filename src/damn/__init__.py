@@ -60,6 +60,7 @@ if TYPE_CHECKING:  # what a type checker sees; at run time each name is imported
         NoValidVotes,
         fuse,
         fuse2d,
+        fuse_nd,
         interpolate_peak,
         interpolate_peak2d,
         min_of_max,
@@ -77,12 +78,14 @@ if TYPE_CHECKING:  # what a type checker sees; at run time each name is imported
         GateState,
         SafetyGate,
     )
+    from damn.kinds import register_kind
     from damn.messages import SCHEMA_VERSION, Codec, WireError
     from damn.node import Node, run_node, serve
     from damn.settings import ZenohSettings
     from damn.spaces import (
         CommandSpace,
         GridSpace,
+        Space,
         arc_collision_distances,
         bump,
         bump2d,
@@ -127,6 +130,8 @@ _LAZY: dict[str, str] = {
     "NoValidVotes": "damn.fusion",
     "fuse": "damn.fusion",
     "fuse2d": "damn.fusion",
+    "fuse_nd": "damn.fusion",
+    "register_kind": "damn.kinds",
     "interpolate_peak": "damn.fusion",
     "interpolate_peak2d": "damn.fusion",
     "min_of_max": "damn.fusion",
@@ -150,6 +155,7 @@ _LAZY: dict[str, str] = {
     "ZenohSettings": "damn.settings",
     "CommandSpace": "damn.spaces",
     "GridSpace": "damn.spaces",
+    "Space": "damn.spaces",
     "arc_collision_distances": "damn.spaces",
     "bump": "damn.spaces",
     "bump2d": "damn.spaces",
@@ -209,6 +215,7 @@ __all__ = [
     "RegionBehavior",
     "SafetyGate",
     "SimClock",
+    "Space",
     "SpeedBehavior",
     "SpeedCore",
     "Statistics",
@@ -229,10 +236,12 @@ __all__ = [
     "curvature_space",
     "fuse",
     "fuse2d",
+    "fuse_nd",
     "grid_space",
     "interpolate_peak",
     "interpolate_peak2d",
     "min_of_max",
+    "register_kind",
     "run_node",
     "serve",
     "smooth",

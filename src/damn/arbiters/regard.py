@@ -492,7 +492,8 @@ class RegardCore(ArbiterCore):
         smoothed = smooth2d(fused, (c.smoothing_sigma_bins, c.tilt_smoothing_sigma_bins))
         peak = interpolate_peak2d(smoothed)
         best = peak.value
-        self._choose(now_ns, pose, peak.position, best, smoothed)
+        at_pan, at_tilt = peak.position
+        self._choose(now_ns, pose, (at_pan, at_tilt), best, smoothed)
         pan, tilt = self.aim(pose)
         fp, ft = self.grid.index_of(pan, tilt)
         chosen = (

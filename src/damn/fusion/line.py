@@ -1,57 +1,20 @@
-"""Command fusion: the arithmetic of DAMN arbiters, as stable pure functions.
+"""1-D command fusion (Figure 3): weighted sum -> Gaussian smoothing -> sub-bin peak.
 
-The turn arbiter of Rosenblatt's DAMN collects, from every behavior, one vote in [-1, +1]
-per option of a command space, computes a *normalized weighted sum* of those votes, smooths
-it, and sends the command at the (sub-bin interpolated) maximum -- see the paper's Figure 3.
-The pipeline is exposed step by step so it can be used offline (e.g. in notebooks) exactly
-as the running arbiters use it:
-
-* :func:`weighted_sum` -> :func:`smooth` -> :func:`interpolate_peak`, or all at once
-  :func:`fuse` (returns a :class:`FusionResult`, bit for bit what the three steps give);
-  a :class:`Fuser` is :func:`fuse` set up once for one space, which an arbiter calls
-  every cycle (:meth:`Fuser.fuse_valid` for votes and weights checked on receipt);
-* the same pipeline over a 2-D :class:`~damn.spaces.GridSpace` (e.g. curvature x speed):
-  :func:`smooth2d` -> :func:`interpolate_peak2d`, or :func:`fuse2d` (returns a
-  :class:`FusionResult2D`);
-* :func:`min_of_max` -- the paper's speed rule (slowest of each behavior's maximum speed);
-* :func:`preferred_commands`, :func:`weighted_average_command` and :func:`priority_select`
-  -- the baselines DAMN is contrasted with (motor-schema averaging, priority arbitration).
-
-All functions are pure (inputs are never modified), use numpy only, and raise ValueError on
-malformed input; :class:`NoValidVotes` (a ValueError) signals that no behavior has a say.
+Layer 1, numpy only; re-exported by :mod:`damn.fusion`. It also holds the primitives
+the n-D pipeline (:mod:`damn.fusion.nd`) and the baselines share: the weight checks, the
+weighted sums, the Gaussian kernel and the smoothing-width check.
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from damn.spaces import CommandSpace, GridSpace
-
-__all__ = [
-    "Fuser",
-    "FusionResult",
-    "FusionResult2D",
-    "NoValidVotes",
-    "Peak",
-    "Peak2D",
-    "fuse",
-    "fuse2d",
-    "interpolate_peak",
-    "interpolate_peak2d",
-    "min_of_max",
-    "preferred_commands",
-    "priority_select",
-    "smooth",
-    "smooth2d",
-    "weighted_average_command",
-    "weighted_sum",
-]
+from damn.spaces import CommandSpace
 
 
 class NoValidVotes(ValueError):
@@ -62,7 +25,7 @@ class NoValidVotes(ValueError):
     """
 
 
-def _as_weights(weights: ArrayLike, n: int) -> NDArray[np.float64]:
+def as_weights(weights: ArrayLike, n: int) -> NDArray[np.float64]:
     """Validate a 1-D weight vector of length ``n`` (finite, >= 0) and return it as float64."""
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (n,):
@@ -89,7 +52,7 @@ def _normalize(wp: NDArray[np.float64]) -> NDArray[np.float64]:
 
     ``wp / sum(wp)``; only when that sum overflows are they divided by their largest first,
     so huge weights still work. The same weights always give the same bits, whichever path
-    (:func:`_fast_weights` or :func:`_normalized_positive`) selected them."""
+    (:func:`_fast_weights` or :func:`normalized_positive`) selected them."""
     total = _total(wp)
     if total < math.inf:
         wn: NDArray[np.float64] = wp / total
@@ -99,7 +62,7 @@ def _normalize(wp: NDArray[np.float64]) -> NDArray[np.float64]:
     return out
 
 
-def _normalized_positive(w: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+def normalized_positive(w: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Rows with positive weight and their weights normalized to sum to 1.
 
     Raises NoValidVotes when no weight is positive."""
@@ -140,8 +103,8 @@ def _select(
     wn = _fast_weights(w_in)
     if wn is not None:
         return v, wn
-    w = _as_weights(w_in, v.shape[0])
-    rows, wn = _normalized_positive(w)
+    w = as_weights(w_in, v.shape[0])
+    rows, wn = normalized_positive(w)
     return (v if rows.size == v.shape[0] else v[rows]), wn
 
 
@@ -176,11 +139,16 @@ def weighted_sum(votes: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
     return _weighted_sum(votes, weights, uniform=False)
 
 
+def weighted_sum_uniform(votes: ArrayLike, weights: ArrayLike) -> NDArray[np.float64]:
+    """:func:`weighted_sum` as an einsum doing the same multiply-adds in the same order for
+    every option (a BLAS product rounds its SIMD blocks and its tail columns differently),
+    so mirrored votes give an exactly mirrored sum (what the n-D fusion promises); same
+    checks and errors."""
+    return _weighted_sum(votes, weights, uniform=True)
+
+
 def _weighted_sum(votes: ArrayLike, weights: ArrayLike, *, uniform: bool) -> NDArray[np.float64]:
-    """:func:`weighted_sum`; with ``uniform`` the product is an einsum doing the same
-    multiply-adds in the same order for every option (a BLAS product rounds its SIMD
-    blocks and its tail columns differently), so mirrored votes give an exactly
-    mirrored sum (what :func:`fuse2d` promises)."""
+    """:func:`weighted_sum` (BLAS) or, with ``uniform``, :func:`weighted_sum_uniform`."""
     v = np.asarray(votes, dtype=np.float64)
     w_in = np.asarray(weights, dtype=np.float64)
     if v.ndim != 2:
@@ -199,7 +167,7 @@ def _weighted_sum(votes: ArrayLike, weights: ArrayLike, *, uniform: bool) -> NDA
 
 
 @functools.lru_cache(maxsize=64)
-def _gaussian_kernel(sigma_bins: float) -> NDArray[np.float64]:
+def gaussian_kernel(sigma_bins: float) -> NDArray[np.float64]:
     """Normalized Gaussian kernel with offsets |x| <= 4 sigma (in bins); sums to 1.
 
     Cached per sigma (arbiters call it every cycle with the same value); read-only."""
@@ -211,7 +179,7 @@ def _gaussian_kernel(sigma_bins: float) -> NDArray[np.float64]:
     return out
 
 
-def _check_sigma(sigma_bins: float) -> float:
+def check_sigma(sigma_bins: float) -> float:
     if not (math.isfinite(sigma_bins) and sigma_bins >= 0.0):
         raise ValueError(f"sigma_bins must be finite and >= 0, got {sigma_bins!r}")
     return float(sigma_bins)
@@ -262,10 +230,10 @@ def smooth(curve: ArrayLike, sigma_bins: float) -> NDArray[np.float64]:
     c = np.asarray(curve, dtype=np.float64)
     if c.ndim != 1 or c.size == 0:
         raise ValueError(f"curve must be a non-empty 1-D array, got shape {c.shape}")
-    sigma = _check_sigma(sigma_bins)
+    sigma = check_sigma(sigma_bins)
     if sigma == 0.0:
         return c.copy()
-    kernel = _gaussian_kernel(sigma)
+    kernel = gaussian_kernel(sigma)
     r = (kernel.size - 1) // 2
     buf = np.empty(c.size + 2 * r)
     buf[r : r + c.size] = c
@@ -392,10 +360,10 @@ class Fuser:
         self, space: CommandSpace, *, sigma_bins: float = 1.0, interpolate: bool = True
     ) -> None:
         self.space = space
-        self.sigma_bins = _check_sigma(sigma_bins)
+        self.sigma_bins = check_sigma(sigma_bins)
         self.interpolate = bool(interpolate)
         n = self._n = int(space.n)
-        self._kernel = _gaussian_kernel(self.sigma_bins) if self.sigma_bins > 0.0 else None
+        self._kernel = gaussian_kernel(self.sigma_bins) if self.sigma_bins > 0.0 else None
         r = self._r = 0 if self._kernel is None else (self._kernel.size - 1) // 2
         self._edges = _edges(n, r)
         values = space.values
@@ -521,225 +489,8 @@ def fuse(
     if wn is None:  # zero weights, or a malformed weight vector: the checked path
         selected, wn = _select(v, w)
     if not (math.isfinite(sigma_bins) and sigma_bins >= 0.0):
-        _check_sigma(sigma_bins)  # raises, naming the value (before the cache sees a NaN)
+        check_sigma(sigma_bins)  # raises, naming the value (before the cache sees a NaN)
     return _fuser(space, float(sigma_bins), bool(interpolate))._run(selected, wn, check=True)
-
-
-# --- 2-D fusion over a GridSpace -------------------------------------------------------------
-
-
-def _sigma_pair(sigma_bins: float | tuple[float, float]) -> tuple[float, float]:
-    """``sigma_bins`` as ``(sigma_x, sigma_y)`` in bins, each finite and >= 0 (else ValueError).
-
-    A single number applies to both axes."""
-    if isinstance(sigma_bins, tuple | list):
-        if len(sigma_bins) != 2:
-            raise ValueError(
-                f"sigma_bins must be a number or a pair (sigma_x, sigma_y), got {sigma_bins!r}"
-            )
-        sx, sy = float(sigma_bins[0]), float(sigma_bins[1])
-    else:
-        sx = sy = float(sigma_bins)
-    for s in (sx, sy):
-        if not (math.isfinite(s) and s >= 0.0):
-            raise ValueError(f"sigma_bins must be finite and >= 0, got {sigma_bins!r}")
-    return sx, sy
-
-
-def _smooth_axis0(c: NDArray[np.float64], sigma_bins: float) -> NDArray[np.float64]:
-    """:func:`smooth` along axis 0 of a 2-D array, for every column at once (new array).
-
-    Same kernel and "nearest" edges as :func:`smooth`. Symmetric taps are added pairwise
-    (``kernel[r+k] * (left + right)``), so the result is exactly mirror-symmetric: smoothing
-    ``c[::-1]`` gives exactly the mirror of smoothing ``c``."""
-    if sigma_bins == 0.0:
-        return c.copy()
-    kernel = _gaussian_kernel(sigma_bins)
-    r = (kernel.size - 1) // 2  # kernel radius in bins
-    n = c.shape[0]
-    padded = np.concatenate(
-        (np.repeat(c[:1], r, axis=0), c, np.repeat(c[-1:], r, axis=0)), axis=0
-    )  # "nearest": padded[r + i] == c[i]; the end rows are replicated r times
-    out = kernel[r] * padded[r : r + n]
-    for k in range(1, r + 1):  # over kernel taps (<= 4 sigma), never over bins
-        out += kernel[r + k] * (padded[r - k : r - k + n] + padded[r + k : r + k + n])
-    return np.asarray(out, dtype=np.float64)
-
-
-def smooth2d(curve2d: ArrayLike, sigma_bins: float | tuple[float, float]) -> NDArray[np.float64]:
-    """Separable Gaussian smoothing of a 2-D vote array, e.g. a fused (nx, ny) weighted sum.
-
-    Applies the 1-D :func:`smooth` -- same truncated, normalized kernel and the same
-    "nearest" edge handling -- along axis 0 (x) and then along axis 1 (y); the result equals
-    smoothing every column and then every row with :func:`smooth`, up to rounding.
-    ``sigma_bins`` is the standard deviation in bins, one number for both axes or a pair
-    ``(sigma_x, sigma_y)``; 0 leaves that axis unsmoothed (``0`` overall returns a copy).
-    Constant arrays are unchanged, and mirroring the input along an axis mirrors the output
-    exactly. Returns a new float64 array of the input's shape; raises ValueError for an empty
-    or non-2-D array or a negative/non-finite sigma.
-    """
-    c = np.asarray(curve2d, dtype=np.float64)
-    if c.ndim != 2 or c.size == 0:
-        raise ValueError(f"curve2d must be a non-empty 2-D array, got shape {c.shape}")
-    sx, sy = _sigma_pair(sigma_bins)
-    out = _smooth_axis0(c, sx)
-    return np.ascontiguousarray(_smooth_axis0(out.T, sy).T, dtype=np.float64)
-
-
-@dataclass(frozen=True, slots=True)
-class Peak2D:
-    """Maximum of a sampled 2-D curve: ``index`` is the argmax bin ``(ix, iy)``, ``position``
-    the sub-bin (fractional) location ``(fx, fy)``, ``value`` the curve's value at ``index``.
-
-    Each component of ``position`` is within ``index +/- 0.5`` and equals the index on that
-    axis' edges.
-    """
-
-    index: tuple[int, int]
-    position: tuple[float, float]
-    value: float
-
-
-def _vertex_offset(a: float, b: float, c: float) -> float:
-    """Vertex offset in bins, in [-0.5, 0.5], of the parabola through (-1, a), (0, b), (1, c)
-    where b >= a and b >= c; 0 for a flat top.
-
-    Written so that swapping a and c negates the result exactly (mirror symmetry)."""
-    denom = (a + c) - 2.0 * b  # <= 0 because b is the maximum; 0 means a flat top
-    if denom == 0.0:
-        return 0.0
-    offset = 0.5 * (a - c) / denom
-    if not math.isfinite(offset):  # only on overflow with huge (~1e308) samples
-        return 0.0
-    return min(max(offset, -0.5), 0.5)
-
-
-def _peak2d(c: NDArray[np.float64]) -> Peak2D:
-    """:func:`interpolate_peak2d` without input checks (for curves finite by construction)."""
-    nx, ny = c.shape
-    top = np.argwhere(c == c.max())  # (m, 2) maxima, in row-major order
-    # Squared distance to the center in half-bins: exact integers, so ties are exact too.
-    d2 = (2 * top[:, 0] - (nx - 1)) ** 2 + (2 * top[:, 1] - (ny - 1)) ** 2
-    best = top[int(np.argmin(d2))]  # argmin keeps the first, i.e. lowest flat index, on ties
-    ix, iy = int(best[0]), int(best[1])
-    value = float(c[ix, iy])
-    fx, fy = float(ix), float(iy)
-    if 0 < ix < nx - 1:
-        fx += _vertex_offset(float(c[ix - 1, iy]), value, float(c[ix + 1, iy]))
-    if 0 < iy < ny - 1:
-        fy += _vertex_offset(float(c[ix, iy - 1]), value, float(c[ix, iy + 1]))
-    return Peak2D(index=(ix, iy), position=(fx, fy), value=value)
-
-
-def interpolate_peak2d(curve2d: ArrayLike) -> Peak2D:
-    """Locate the maximum of a sampled 2-D curve with sub-bin precision along each axis.
-
-    The argmax ``(ix, iy)`` is chosen like :func:`interpolate_peak`'s: among exactly tied
-    maxima, the one nearest the center ``((nx-1)/2, (ny-1)/2)`` in Euclidean distance (bins),
-    then, if still tied, the first in row-major order (lowest ``ix``, then lowest ``iy``).
-    So a flat fused array means the middle option on both axes, and an array that varies
-    along one axis only gives that axis' 1-D tie-break on it. Then a separable three-point
-    parabolic fit is made through the maximum along each axis: along x through
-    ``c[ix-1, iy], c[ix, iy], c[ix+1, iy]``, offset ``0.5 * (a - c) / (a - 2b + c)`` clipped
-    to [-0.5, 0.5], and likewise along y. On an axis' edge bin, or for a flat top (zero
-    denominator), that component of ``position`` is the index. For a separable paraboloid
-    ``h - p*(x - x0)^2 - q*(y - y0)^2`` sampled with its vertex inside, the vertex is returned
-    exactly (up to rounding). Raises ValueError for an empty, non-2-D or non-finite curve.
-    """
-    c = np.asarray(curve2d, dtype=np.float64)
-    if c.ndim != 2 or c.size == 0:
-        raise ValueError(f"curve2d must be a non-empty 2-D array, got shape {c.shape}")
-    if not np.isfinite(c).all():
-        raise ValueError("curve2d must be finite")
-    return _peak2d(c)
-
-
-@dataclass(frozen=True, eq=False)
-class FusionResult2D:
-    """Everything :func:`fuse2d` computed over a :class:`~damn.spaces.GridSpace`.
-
-    * ``weighted`` (nx, ny): normalized weighted sum of votes, read-only;
-    * ``smoothed`` (nx, ny): the smoothed sum, read-only;
-    * ``peak_index``: bin ``(ix, iy)`` of the smoothed maximum;
-    * ``peak_position``: fractional bin indices ``(fx, fy)`` actually commanded;
-    * ``command``: the command pair ``(vx, vy)`` in the axes' units, always inside the grid;
-    * ``score``: smoothed vote at ``peak_index`` -- how strongly the behaviors agree.
-
-    Compared by identity (arrays make value equality ambiguous).
-    """
-
-    weighted: NDArray[np.float64]
-    smoothed: NDArray[np.float64]
-    peak_index: tuple[int, int]
-    peak_position: tuple[float, float]
-    command: tuple[float, float]
-    score: float
-
-
-def fuse2d(
-    grid: GridSpace,
-    votes: ArrayLike,
-    weights: ArrayLike,
-    *,
-    sigma_bins: float | tuple[float, float] = 1.0,
-    interpolate: bool = True,
-) -> FusionResult2D:
-    """Fuse votes over a 2-D grid: weighted sum -> separable Gaussian smoothing -> peak.
-
-    The 2-D counterpart of :func:`fuse`, for arbiters choosing two commands jointly (e.g.
-    curvature x speed). ``votes`` is (N, nx, ny), or (N, nx * ny) flattened row-major (flat
-    index ``ix * ny + iy``); ``weights`` is (N,) (see :func:`weighted_sum`). ``sigma_bins``
-    is the smoothing width in bins, one number or ``(sigma_x, sigma_y)`` (0 disables
-    smoothing on that axis, see :func:`smooth2d`). With ``interpolate=True`` the command is
-    taken at the sub-bin peak of :func:`interpolate_peak2d`; with ``interpolate=False`` it is
-    exactly the values of the best bin. Raises ValueError on malformed input and
-    :class:`NoValidVotes` if no behavior has a positive weight (including N == 0).
-    """
-    v = np.asarray(votes, dtype=np.float64)
-    nx, ny = grid.shape
-    if v.ndim == 3 and v.shape[1:] == (nx, ny):
-        flat = v.reshape(v.shape[0], nx * ny)  # row-major: flat index ix * ny + iy
-    elif v.ndim == 2 and v.shape[1] == nx * ny:
-        flat = v
-    else:
-        raise ValueError(
-            f"votes shape {v.shape} does not match the {nx}x{ny} grid: expected "
-            f"(N, {nx}, {ny}) or (N, {nx * ny})"
-        )
-    sigmas = _sigma_pair(sigma_bins)  # validate before doing any work
-    weighted = _weighted_sum(flat, weights, uniform=True).reshape(nx, ny)
-    smoothed = smooth2d(weighted, sigmas)
-    peak = _peak2d(smoothed)  # finite: weighted_sum refused non-finite votes
-    ix, iy = peak.index
-    if interpolate:
-        position = peak.position
-        command = grid.value_at(*position)
-    else:
-        position = (float(ix), float(iy))
-        command = (float(grid.x.values[ix]), float(grid.y.values[iy]))
-    weighted.flags.writeable = False
-    smoothed.flags.writeable = False
-    return FusionResult2D(
-        weighted=weighted,
-        smoothed=smoothed,
-        peak_index=peak.index,
-        peak_position=position,
-        command=command,
-        score=peak.value,
-    )
-
-
-def min_of_max(max_values: Sequence[float]) -> float | None:
-    """Rosenblatt's speed rule: the minimum over behaviors of each one's highest acceptable
-    speed (m/s), so the most cautious behavior governs. Returns None when no behavior has
-    spoken (empty input); ``+inf`` means "no limit". Raises ValueError on NaN.
-    """
-    if len(max_values) == 0:
-        return None
-    vals = [float(x) for x in max_values]
-    if any(math.isnan(x) for x in vals):
-        raise ValueError(f"maximum speeds must not be NaN, got {vals}")
-    return min(vals)
 
 
 def best_option(votes: ArrayLike, tol: float = 1e-6) -> int:
@@ -753,61 +504,3 @@ def best_option(votes: ArrayLike, tol: float = 1e-6) -> int:
     top = np.flatnonzero(v >= v.max() - tol)
     middle = (v.size - 1) / 2
     return int(top[np.argmin(np.abs(top - middle))])
-
-
-def preferred_commands(space: CommandSpace, votes: ArrayLike) -> NDArray[np.float64]:
-    """Each behavior's single best option, ``space.values[best_option(votes[i])]``, per row.
-
-    ``votes`` is (N, space.n); returns (N,) command values (ties go to the option nearest
-    the middle of the space, see :func:`best_option`). Use it to
-    inspect what each behavior wants, or to feed :func:`weighted_average_command` or a
-    priority scheme for comparison with DAMN fusion. Raises ValueError on a shape mismatch.
-    """
-    v = np.asarray(votes, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != space.n:
-        raise ValueError(
-            f"votes shape {v.shape} does not match the command space: expected (N, {space.n})"
-        )
-    if v.shape[0] == 0:
-        return np.zeros(0, dtype=np.float64)
-    idx = [best_option(row) for row in v]
-    return np.asarray(space.values[idx], dtype=np.float64)
-
-
-def weighted_average_command(preferred: ArrayLike, weights: ArrayLike) -> float:
-    """Motor-schema style baseline: the weighted average of each behavior's preferred command.
-
-    The paper criticizes this kind of vector addition because the average may satisfy none of
-    the behaviors (e.g. steering between two gaps straight into an obstacle); it is provided
-    for comparison with :func:`fuse`. ``preferred`` and ``weights`` are (N,); behaviors with
-    zero weight are ignored. Raises ValueError on shape mismatch, non-finite commands or
-    negative/non-finite weights, and :class:`NoValidVotes` if no weight is positive.
-    """
-    p = np.asarray(preferred, dtype=np.float64)
-    if p.ndim != 1:
-        raise ValueError(f"preferred must be a 1-D array, got shape {p.shape}")
-    w = _as_weights(weights, p.shape[0])
-    rows, wn = _normalized_positive(w)
-    selected = p[rows]
-    if not np.all(np.isfinite(selected)):
-        raise ValueError("preferred commands must be finite")
-    return float(np.dot(wn, selected))
-
-
-def priority_select(priorities: Sequence[float]) -> int:
-    """Priority-arbitration baseline (Subsumption/GAPPS style): the index of the behavior with
-    the highest priority, which alone would be obeyed (first one on ties).
-
-    Provided for comparison with DAMN's command fusion, which lets all behaviors contribute.
-    Raises :class:`NoValidVotes` when empty and ValueError on NaN priorities.
-    """
-    if len(priorities) == 0:
-        raise NoValidVotes("no behaviors to select from")
-    vals = [float(p) for p in priorities]
-    if any(math.isnan(p) for p in vals):
-        raise ValueError(f"priorities must not be NaN, got {vals}")
-    best = 0
-    for i, p in enumerate(vals):
-        if p > vals[best]:  # strict: keeps the first on ties
-            best = i
-    return best
