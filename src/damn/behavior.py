@@ -1,8 +1,11 @@
 """The behavior API (layer 5): write ``vote()``, the runtime does the rest.
 
-A behavior author subclasses :class:`TurnBehavior` (votes over curvature) or
-:class:`SpeedBehavior` (highest acceptable speed, or votes over speed bins)
-and writes ``vote(inputs)``: synchronous, pure and fast — inputs in, votes out.
+A behavior author subclasses :class:`Behavior` with the command space it votes over
+(``space=``: any :class:`~damn.spaces.Space`, of any registered kinds; it sends
+:class:`~damn.messages.Votes`), or one of the built-in spaces' bases --
+:class:`TurnBehavior` (votes over curvature), :class:`SpeedBehavior` (highest
+acceptable speed, or votes over speed bins), :class:`GridBehavior` (curvature by
+speed), :class:`RegionBehavior`, :class:`UtilityBehavior` -- and writes ``vote(inputs)``: synchronous, pure and fast — inputs in, votes out.
 The runtime owns everything async: it subscribes to the declared inputs
 (latest value per input, None again once silent for ``input_timeout_s``),
 calls ``vote`` at ``rate_hz`` on the node's clock,
@@ -35,12 +38,14 @@ from damn.messages import (
     UtilityVotes,
     VehicleState,
     VoteHeader,
+    Votes,
+    axes_of,
     in_unit_range,
     pack_f32,
     space_spec,
 )
 from damn.node import Node
-from damn.spaces import CommandSpace, GridSpace, curvature_space, speed_space
+from damn.spaces import CommandSpace, GridSpace, Space, curvature_space, speed_space
 from damn.wiring import Port, Wiring
 
 ORIGIN = Pose2D(x=0.0, y=0.0, theta=0.0)
@@ -121,18 +126,25 @@ class Inputs:
 class Behavior(Node, Generic[R]):
     """Base of every behavior, generic over what :meth:`vote` returns (``R``).
 
-    A subclass for a new kind of vote sets :attr:`vote_type` (the wire
+    Over any command space: give ``space`` (a :class:`~damn.spaces.Space`, a
+    :class:`~damn.spaces.CommandSpace`, or a list of axes ``{kind, lo, hi, n}`` as a
+    deployment writes it) and write :meth:`vote` returning an array of
+    ``self.space.shape`` (``self.space.mesh`` gives every option's command); the
+    runtime sends it as :class:`~damn.messages.Votes` to ``arbiter`` (default
+    :attr:`default_arbiter`), e.g. a :class:`~damn.arbiters.space.SpaceCore`.
+
+    A subclass for another kind of vote sets :attr:`vote_type` (the wire
     message), :attr:`default_arbiter`, and implements :meth:`build` (stamped
-    header + ``vote()``'s result -> message); behavior authors then subclass
-    it and write :meth:`vote`. :class:`TurnBehavior` and
-    :class:`SpeedBehavior` are the two built-in cases. Inputs are declared as
+    header + ``vote()``'s result -> message): :class:`TurnBehavior`,
+    :class:`SpeedBehavior`, :class:`GridBehavior`, :class:`RegionBehavior` and
+    :class:`UtilityBehavior` are the built-in cases. Inputs are declared as
     :class:`Input` class attributes (or by overriding :meth:`inputs`).
     """
 
     role: ClassVar[str] = "behavior"
     default_arbiter: ClassVar[str] = "turn"
-    vote_type: ClassVar[type[Message]]
-    space: Any  # the command space this behavior votes over (set by subclasses), or None
+    vote_type: ClassVar[type[Message]] = Votes
+    space: Any  # the command space this behavior votes over, or None (regions, utilities)
 
     def __init__(
         self,
@@ -144,8 +156,12 @@ class Behavior(Node, Generic[R]):
         ttl_s: float = 1.0,
         vehicle: str = "vehicle",
         input_timeout_s: float | None = 2.0,
+        space: Any = None,
     ) -> None:
         super().__init__(name, ns=ns)
+        if space is not None:
+            self.space = Space.of(space)  # ValueError naming what is wrong with it
+            self._vote_axes = axes_of(self.space)
         if input_timeout_s is not None and not input_timeout_s > 0:
             raise ValueError(f"input_timeout_s must be > 0 or None, got {input_timeout_s}")
         self.input_timeout_s = input_timeout_s
@@ -249,9 +265,9 @@ class Behavior(Node, Generic[R]):
         state = self.current.get("state")
         return state.pose if isinstance(state, VehicleState) else ORIGIN
 
-    def _clip(self, votes: Any, space: CommandSpace | GridSpace) -> bytes:
+    def _clip(self, votes: Any, space: CommandSpace | GridSpace | Space) -> bytes:
         a = np.asarray(votes, dtype=np.float64)
-        shape = space.shape if isinstance(space, GridSpace) else (space.n,)
+        shape = space.shape if isinstance(space, GridSpace | Space) else (space.n,)
         if a.shape != shape:
             raise ValueError(
                 f"{self.name}.vote() returned shape {a.shape}, the space has shape {shape}"
@@ -266,8 +282,15 @@ class Behavior(Node, Generic[R]):
 
     def build(self, header: VoteHeader, result: R) -> Message:
         """The message to publish for ``vote()``'s ``result`` under ``header``
-        (called on every tick that voted; raise ValueError for a bad result)."""
-        raise NotImplementedError(f"{type(self).__name__} must implement build()")
+        (called on every tick that voted; raise ValueError for a bad result).
+
+        Here: :class:`~damn.messages.Votes` over ``self.space`` (out-of-range values
+        clipped and counted in ``votes_clipped``); other vote types override it."""
+        if not isinstance(getattr(self, "space", None), Space):
+            raise NotImplementedError(
+                f"{type(self).__name__} must implement build() or be given a space"
+            )
+        return Votes(header=header, axes=self._vote_axes, votes=self._clip(result, self.space))
 
     def vote(self, inputs: Inputs) -> R | None:
         """Override: compute this behavior's votes from ``inputs`` (or None to skip).

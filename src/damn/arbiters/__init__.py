@@ -7,6 +7,7 @@
 - :mod:`damn.arbiters.regard` — the field-of-regard core (the second: a pan-tilt camera).
 - :mod:`damn.arbiters.path` — the path core (the third: maximum expected utility).
 - :mod:`damn.arbiters.joint` — joint curvature-speed fusion.
+- :mod:`damn.arbiters.space` — fusion over any command space (:class:`SpaceCore`).
 - :mod:`damn.arbiters.node` — :class:`ArbiterNode`, the process hosting any list of cores.
 """
 
@@ -18,6 +19,7 @@ from .core import ArbiterCore, CoreConfig, Decision
 from .node import ArbiterNode, Kind
 from .path import PathConfig, PathCore
 from .regard import RegardConfig, RegardCore
+from .space import SpaceConfig, SpaceCore
 from .steer import ArbiterConfig, CycleResult, DriveCore, SpeedCore, Strategy, TurnCore
 from .store import STORE_REASONS, Kept, Rules, Status, VoteStore
 
@@ -37,6 +39,8 @@ __all__ = [
     "RegardConfig",
     "RegardCore",
     "Rules",
+    "SpaceConfig",
+    "SpaceCore",
     "SpeedCore",
     "Status",
     "Strategy",

@@ -92,11 +92,20 @@ class ArbiterCore(ABC):
     command_type: ClassVar[type[Message]]
     config_type: ClassVar[type[CoreConfig]] = CoreConfig
     pose_sensitive: ClassVar[bool] = True  # vehicle-relative votes are dropped after motion
+    #: True when :meth:`decide` depends only on the vote store, the configuration, the
+    #: cycle's time and the pose (no state carried from one cycle to the next): then
+    #: ``damn replay --rearbitrate`` rebuilds the core from its reports (``core``,
+    #: ``config``) and re-decides a recording exactly. A core that keeps state across
+    #: cycles (a held target, a map) leaves it False and is listed as not re-decided.
+    replayable: ClassVar[bool] = False
 
     def __init__(self, name: str, config: CoreConfig | dict[str, Any] | None = None) -> None:
         self.name = check_name(name, "arbiter")
         cfg = config if isinstance(config, CoreConfig) else self.config_type(**(config or {}))
         self.config = cfg
+        # What every report names (the config is frozen: dumped once, as JSON-like data).
+        self._entry = f"{type(self).__module__}:{type(self).__qualname__}"
+        self._config_data: dict[str, Any] = cfg.model_dump(mode="json")
         self.seq = 0
         self.store: VoteStore[Any] = VoteStore(
             name,
@@ -192,6 +201,8 @@ class ArbiterCore(ABC):
             mode=self.store.mode,
             weights_version=self.store.weights_version,
             candidates=getattr(self, "_waiting", []),
+            core=self._entry,
+            config=self._config_data,
             **fields,
         )
 

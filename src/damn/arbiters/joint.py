@@ -32,6 +32,7 @@ class JointCore(ArbiterCore):
     vote_type = GridVotes
     command_type = DriveCommand
     config_type = JointConfig
+    replayable = True  # a pure function of the store, the config, the time and the pose
     config: JointConfig
 
     def __init__(self, name: str, config: JointConfig | dict[str, object] | None = None) -> None:

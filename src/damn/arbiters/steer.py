@@ -75,6 +75,7 @@ class CycleResult:
 
 
 class _Core1D(ArbiterCore):
+    replayable = True  # a pure function of the store, the config, the time and the pose
     """Shared by the turn and speed cores: a 1-D space, ``offer``/``cycle`` helpers."""
 
     config: ArbiterConfig
@@ -280,6 +281,7 @@ class DriveCore(ArbiterCore):
 
     vote_type = TurnVotes
     command_type = DriveCommand
+    replayable = True
 
     def __init__(
         self,

@@ -40,17 +40,21 @@ them, and each cycle's :class:`~damn.messages.ArbiterReport` says which:
   (the field was added for this; a recording made before it has none, and the
   newest ``state/vehicle`` received before the report stands in for it: close,
   not exact, in the cycles where a vote is near the ``pose`` rule's limits);
-- **the configuration**: ``--deployment FILE`` gives the arbiter's table;
-  without it the command space, the strategy and the speed mode come from the
-  reports and the rest takes the defaults (the demo's values).
+- **the configuration**: the reports name the core (``core``, ``module:Class``)
+  and its configuration (``config``), and the core is rebuilt from them; a
+  recording made before those fields falls back to ``--deployment FILE``'s
+  table, else to the command space, strategy and speed mode the reports show
+  (the rest taking the defaults).
 
 A cycle is *complete* when, after deciding, the store holds exactly the votes
 the report lists; only complete cycles are compared. A vote the recorder did
 not get (the first cycles of a recording started after the arbiter, or a sample
 lost under congestion) makes its cycles incomplete, and they are counted by
-reason. Cores other than the turn, speed and drive cores (field of regard,
-path, joint) keep state across cycles that the reports do not carry in full
-and are listed as not re-decided.
+reason. Any core whose class is ``replayable`` (the joint core, the
+:class:`~damn.arbiters.space.SpaceCore` over any space, a package's own) is
+rebuilt from its reports and re-decided the same way; the field-of-regard and
+path cores keep state across cycles that the reports do not carry in full and
+are listed as not re-decided.
 """
 
 from __future__ import annotations
@@ -68,10 +72,12 @@ import msgspec
 from damn.arbiters import ArbiterConfig, DriveCore, SpeedCore, TurnCore, VoteStore
 from damn.arbiters.core import ArbiterCore
 from damn.clock import NS
+from damn.deploy.spec import add_project_paths
 from damn.messages import (
     ANY_CODEC,
     ArbiterReport,
     BehaviorEntry,
+    Command,
     DriveCommand,
     Message,
     Pose2D,
@@ -83,6 +89,7 @@ from damn.messages import (
     encode,
     peek_type,
 )
+from damn.node import load_entry
 from damn.operator.recording import samples, split_key, stamp_of
 
 __all__ = [
@@ -434,7 +441,7 @@ def _pick(path: Path, recs: dict[str, _Recorded], ns: str | None, prefer: str | 
 class _Group:
     name: str
     core: ArbiterCore
-    parts: list[tuple[str, TurnCore | SpeedCore]]
+    parts: list[tuple[str, ArbiterCore]]
     drive_key: str | None
     configured: dict[str, Configured]
     config_source: str
@@ -524,13 +531,22 @@ def _groups(
     skipped: dict[str, str],
 ) -> list[_Group]:
     kinds: dict[str, Kind] = {}
+    generic: list[_Group] = []
     for name in sorted(rec.reports):
+        entry = next((r.msg.core for r in rec.reports[name] if r.msg.core), "")
+        if entry and entry not in _STEER_PARTS:
+            made, why = _generic(name, entry, rec.reports[name], overrides.get(name, {}))
+            if made is None:
+                skipped[name] = why
+            else:
+                generic.append(made)
+            continue
         k, why = _kind_of(name, rec)
         if k is None:
             skipped[name] = why
         else:
             kinds[name] = k
-    unknown = sorted(set(overrides) - set(kinds))
+    unknown = sorted(set(overrides) - set(kinds) - {g.name for g in generic})
     if unknown:
         known = ", ".join(sorted(kinds)) or "none"
         raise ValueError(
@@ -539,9 +555,13 @@ def _groups(
     tables = _deployment_tables(deployment) if deployment is not None else {}
 
     def config(name: str, kind: Kind) -> tuple[ArbiterConfig, Configured]:
-        inferred = _inferred(kind, rec.reports[name])
+        recorded = next((r.msg.config for r in rec.reports[name] if r.msg.config), None)
+        inferred = {} if recorded is not None else _inferred(kind, rec.reports[name])
         configured: Configured = None
-        if name in tables and tables[name][0] == kind:  # the deployment's, as recorded
+        if recorded is not None:  # the core's own configuration, as its reports name it
+            cfg = dict(recorded)
+            configured = (dict(cfg.get("weights", {})), cfg.get("default_weight"))
+        elif name in tables and tables[name][0] == kind:  # the deployment's, as recorded
             cfg = {**tables[name][1], "strategy": inferred["strategy"]}
             configured = (dict(cfg.get("weights", {})), cfg.get("default_weight"))
         else:
@@ -566,6 +586,8 @@ def _groups(
         return made, configured
 
     def source(*names: str) -> str:
+        if all(any(r.msg.config for r in rec.reports[n]) for n in names):
+            return "the reports (core and config)"
         if deployment is not None and all(n in tables for n in names):
             return f"--deployment {deployment}"
         return "the reports (defaults elsewhere)"
@@ -611,7 +633,35 @@ def _groups(
             TurnCore(name, cfg) if kind == "turn" else SpeedCore(name, cfg)
         )
         groups.append(_Group(name, single, [(name, single)], None, {name: conf}, source(name)))
-    return groups
+    return groups + generic
+
+
+_STEER_PARTS = {f"{TurnCore.__module__}:TurnCore", f"{SpeedCore.__module__}:SpeedCore"}
+"""The cores re-decided by kind (alone, or as a drive core's turn and speed)."""
+
+
+def _generic(
+    name: str, entry: str, reports: list[_Report], override: dict[str, Any]
+) -> tuple[_Group | None, str]:
+    """Any other core, rebuilt from what its reports name (``core``, ``config``) -- or
+    None and why it cannot be re-decided here."""
+    try:
+        cls = load_entry(entry)
+    except (ValueError, ImportError, AttributeError) as e:
+        return None, f"its core {entry} cannot be loaded here ({e})"
+    if not (isinstance(cls, type) and issubclass(cls, ArbiterCore)):
+        return None, f"its core {entry} is not an ArbiterCore"
+    if not cls.replayable:
+        return None, f"its core {entry} keeps state across cycles that the reports do not hold"
+    rep = next(r.msg for r in reports if r.msg.core == entry)
+    cfg = {**rep.config, **{k: v for k, v in override.items() if k not in _STORE_KEYS}}
+    try:
+        core = cls(name, cfg)
+    except ValueError as e:  # pydantic: name the field
+        raise ValueError(f"arbiter {name!r}{_detail(e)}") from None
+    configured = (dict(rep.config.get("weights", {})), rep.config.get("default_weight"))
+    source = "the reports (core and config)"
+    return _Group(name, core, [(name, core)], None, {name: configured}, source), ""
 
 
 def _detail(e: ValueError) -> str:
@@ -704,11 +754,26 @@ def _missing_vote(rec: _Recorded, arbiter: str, rep: ArbiterReport) -> str:
 
 
 def _value(msg: Message | None) -> float | None:
+    """The command's value (its first, for a command of several)."""
     if isinstance(msg, (TurnCommand, DriveCommand)):
         return msg.curvature
     if isinstance(msg, SpeedCommand):
         return msg.speed
+    if isinstance(msg, Command):
+        return next(iter(msg.values.values()))
     return None
+
+
+def _axis_of(core: ArbiterCore) -> str:
+    """What :func:`_value` reads of ``core``'s commands: its axis (a turn or speed core),
+    else its first axis' kind (any space) or the command type's name."""
+    axis = getattr(core, "axis", None)
+    if isinstance(axis, str):
+        return axis
+    axes = getattr(core, "axes", None)
+    if axes:
+        return str(axes[0].kind)
+    return core.command_type.__name__
 
 
 def _recorded_command(
@@ -768,13 +833,13 @@ def _run(g: _Group, rec: _Recorded, overrides: dict[str, dict[str, Any]], t0: in
         name=g.name,
         core=type(g.core).__name__,
         arbiters=names,
-        strategy=str(g.parts[0][1].config.strategy),
+        strategy=str(getattr(g.parts[0][1].config, "strategy", "fusion")),
         recorded_strategy=first[0].msg.strategy if first else "",
         pose_source=pose_source,
         config_source=g.config_source,
     )
     for name, part in g.parts:
-        res.outputs[f"cmd/{name}"] = OutputResult(f"cmd/{name}", part.axis)
+        res.outputs[f"cmd/{name}"] = OutputResult(f"cmd/{name}", _axis_of(part))
     if g.drive_key is not None:
         res.outputs[g.drive_key] = OutputResult(g.drive_key, "curvature")
     # A cycle is (stamp, seq): on simulated time two cycles may share a stamp; the cores of
@@ -881,6 +946,8 @@ def rearbitrate(
     overrides = overrides or {}
     if strategy is not None and strategy not in STRATEGIES:
         raise ValueError(f"--strategy must be one of {', '.join(STRATEGIES)}, got {strategy!r}")
+    if deployment is not None:  # its project's modules (a package's cores) importable here
+        add_project_paths(Path(deployment))
     recs = _load(Path(path), vehicle)
     namespace = _pick(Path(path), recs, ns, prefer_ns)
     rec = recs[namespace]
