@@ -121,6 +121,13 @@ class ArbiterCore(ABC):
             space_check=self.speaks,
         )
 
+    @classmethod
+    def from_config(cls, name: str, config: dict[str, Any]) -> ArbiterCore:
+        """The core ``name`` from a deployment's ``config`` table (how the arbiter node
+        builds ``core = "module:Class"``); a core whose constructor takes more than one
+        configuration (the drive core) overrides it."""
+        return cls(name, config)
+
     # -- declarations (wiring) ------------------------------------------------
 
     @property

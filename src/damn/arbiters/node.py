@@ -28,7 +28,7 @@ from damn.transport.base import Closeable
 from damn.wiring import Port, Wiring
 
 from .core import ArbiterCore
-from .steer import ArbiterConfig, DriveCore, SpeedCore, TurnCore
+from .steer import ArbiterConfig
 from .store import VoteStore
 
 Kind = Literal["turn", "speed", "drive"]
@@ -59,19 +59,28 @@ class _Wakeup:
             _complete(self.fut)
 
 
-def _config(value: dict[str, Any] | ArbiterConfig | None) -> ArbiterConfig:
-    return value if isinstance(value, ArbiterConfig) else ArbiterConfig(**(value or {}))
+#: The built-in ``kind`` s: a shorthand for a core entry and its configuration (the
+#: arbiter's ``turn`` / ``speed`` tables and names), as deployment files write them.
+KINDS: dict[str, str] = {
+    "turn": "damn.arbiters.steer:TurnCore",
+    "speed": "damn.arbiters.steer:SpeedCore",
+    "drive": "damn.arbiters.steer:DriveCore",
+}
+
+
+def _config_dict(value: dict[str, Any] | ArbiterConfig | None) -> dict[str, Any] | ArbiterConfig:
+    return value if isinstance(value, ArbiterConfig) else dict(value or {})
 
 
 class ArbiterNode(Node):
     """An arbiter process hosting one or more :class:`~damn.arbiters.core.ArbiterCore`.
 
-    The built-in ``kind`` s: ``turn`` and ``speed`` (one core named after the
-    process, configured by ``turn`` / ``speed``), and ``drive`` (a
-    :class:`~damn.arbiters.steer.DriveCore`: a turn core ``turn_name``, a
-    speed core ``speed_name`` and the vehicle's ``cmd/drive``). Any other
-    scheme: ``core = "module:Class"`` (an ArbiterCore subclass, named after
-    the process) with its ``config``; or ``cores`` given directly (in code).
+    The core is ``core = "module:Class"`` (an ArbiterCore subclass, or the class)
+    with its ``config`` table, named after the process; or ``cores`` given
+    directly (in code). ``kind`` is a shorthand for the built-in cores
+    (:data:`KINDS`): ``turn`` and ``speed`` (configured by ``turn`` / ``speed``)
+    and ``drive`` (a :class:`~damn.arbiters.steer.DriveCore`: a turn core
+    ``turn_name``, a speed core ``speed_name`` and the vehicle's ``cmd/drive``).
     ``rate_hz`` is the fixed cycle; with ``on_arrival=True`` the arbiter also
     cycles as soon as votes arrive, at most once per ``min_interval_s``.
     """
@@ -99,8 +108,8 @@ class ArbiterNode(Node):
         capacity: int = 65536,
     ) -> None:
         super().__init__(name, ns=ns)
-        if kind not in ("turn", "speed", "drive"):
-            raise ValueError(f"arbiter kind must be turn, speed or drive, got {kind!r}")
+        if kind not in KINDS:
+            raise ValueError(f"arbiter kind must be one of {', '.join(KINDS)}, got {kind!r}")
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.rate_hz = rate_hz
@@ -113,25 +122,25 @@ class ArbiterNode(Node):
         if cores is not None:
             self.cores = list(cores)
             self.kind = "custom"
-        elif core is not None:
+        else:
+            if core is None:  # the shorthand: the built-in core and its tables
+                core = KINDS[kind]
+                presets: dict[str, Any] = {
+                    "turn": _config_dict(turn),
+                    "speed": _config_dict(speed),
+                    "drive": {
+                        "turn": _config_dict(turn),
+                        "speed": _config_dict(speed),
+                        "turn_name": turn_name,
+                        "speed_name": speed_name,
+                    },
+                }
+                config = presets[kind]
             cls = load_entry(core) if isinstance(core, str) else core
             if not (isinstance(cls, type) and issubclass(cls, ArbiterCore)):
                 raise ValueError(f"core {core!r} is not an ArbiterCore subclass")
-            self.cores = [cls(name, config or {})]
-            self.kind = cls.__name__
-        elif kind == "turn":
-            self.cores = [TurnCore(name, _config(turn))]
-            self.kind = kind
-        elif kind == "speed":
-            self.cores = [SpeedCore(name, _config(speed))]
-            self.kind = kind
-        else:
-            self.cores = [
-                DriveCore(
-                    name, _config(turn), _config(speed), turn_name=turn_name, speed_name=speed_name
-                )
-            ]
-            self.kind = kind
+            self.cores = [cls.from_config(name, config or {})]
+            self.kind = kind if core == KINDS[kind] else cls.__name__
         names = [s.arbiter for c in self.cores for s in c.stores]
         dup = [n for n, k in Counter(names).items() if k > 1]
         if dup:

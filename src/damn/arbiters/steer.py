@@ -298,6 +298,25 @@ class DriveCore(ArbiterCore):
         super().__init__(name, self.turn.config)
         self.output = output
 
+    @classmethod
+    def from_config(cls, name: str, config: dict[str, Any]) -> DriveCore:
+        """``config``: ``turn`` and ``speed`` (each an ArbiterConfig table), and the
+        names ``turn_name``, ``speed_name`` and ``output`` (defaults turn, speed, drive)."""
+        extra = set(config) - {"turn", "speed", "turn_name", "speed_name", "output"}
+        if extra:
+            raise ValueError(
+                f"drive core {name!r}: unknown config keys {sorted(extra)} (turn, speed, "
+                "turn_name, speed_name, output)"
+            )
+        return cls(
+            name,
+            config.get("turn"),
+            config.get("speed"),
+            turn_name=config.get("turn_name", "turn"),
+            speed_name=config.get("speed_name", "speed"),
+            output=config.get("output", "drive"),
+        )
+
     @property
     def stores(self) -> list[VoteStore[Any]]:
         return [self.turn.store, self.speed.store]
