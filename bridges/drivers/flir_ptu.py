@@ -60,7 +60,7 @@ from dataclasses import dataclass
 from typing import Any, NoReturn
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import open_stream, parse_link
+from bridges.drivers.links import ByteLink, LinkLost, open_link, parse_link
 
 DELIMITER = b" "
 """Ends every command this driver writes (the device also accepts CR)."""
@@ -198,8 +198,7 @@ class FlirPtuDriver(HeadDriverBase):
         self.halt_on_close = halt_on_close
 
         super().__init__()
-        self._reader: asyncio.StreamReader | None = None
-        self._writer: asyncio.StreamWriter | None = None
+        self._link: ByteLink | None = None
         self._buf = bytearray()
         self._resync = False
         self._seen_reply = False
@@ -233,7 +232,7 @@ class FlirPtuDriver(HeadDriverBase):
         """
         self._bridge = bridge
         try:
-            self._reader, self._writer = await open_stream(
+            self._link = await open_link(
                 self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
             )
         except OSError as e:
@@ -262,7 +261,7 @@ class FlirPtuDriver(HeadDriverBase):
         """Stop the poll task, halt the head (``H``), close the link."""
         await self._stop()
         handed_over = self._handed_over
-        if self._writer is not None and self.halt_on_close and not handed_over:
+        if self._link is not None and self.halt_on_close and not handed_over:
             with contextlib.suppress(_Timeout, _LinkLost, OSError):
                 await self._exchange("H", None)
         await self._close_link()
@@ -427,18 +426,17 @@ class FlirPtuDriver(HeadDriverBase):
 
     async def _exchange(self, name: str, value: int | None = None) -> Reply:
         """Write one command, return its reply; ``_Timeout`` after ``timeout_s``."""
-        assert self._writer is not None
+        assert self._link is not None
         if self._resync:
             await self._drain_quiet()
         data = encode_command(name, value)
         deadline = time.monotonic() + self.timeout_s
         try:
-            self._writer.write(data)
-            await asyncio.wait_for(self._writer.drain(), self.timeout_s)
+            await self._link.write(data)
         except TimeoutError:
             self._timed_out()
-        except (OSError, RuntimeError) as e:
-            raise _LinkLost(str(e) or type(e).__name__) from None
+        except LinkLost as e:
+            raise _LinkLost(str(e)) from None
         pending = data[:-1].decode("ascii")
         while True:
             line = await self._read_line(deadline)
@@ -475,7 +473,7 @@ class FlirPtuDriver(HeadDriverBase):
 
     async def _read_line(self, deadline: float) -> bytes | None:
         """The next line (without CR LF), or None at ``deadline`` (time.monotonic)."""
-        assert self._reader is not None
+        assert self._link is not None
         while True:
             nl = self._buf.find(b"\n")
             if nl >= 0:
@@ -488,40 +486,25 @@ class FlirPtuDriver(HeadDriverBase):
             if len(self._buf) > MAX_LINE:
                 self.malformed += 1
                 self._buf.clear()
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
             try:
-                chunk = await asyncio.wait_for(self._reader.read(512), remaining)
-            except TimeoutError:
+                chunk = await self._link.read(deadline - time.monotonic())
+            except LinkLost as e:
+                raise _LinkLost(str(e)) from None
+            if chunk is None:
                 return None
-            except (OSError, RuntimeError) as e:
-                raise _LinkLost(str(e) or type(e).__name__) from None
-            if not chunk:
-                raise _LinkLost("end of file")
             self._buf += chunk
 
     async def _drain_quiet(self) -> None:
         """Discard input until none arrives for a short while (late replies)."""
-        assert self._reader is not None
-        quiet = min(0.05, self.timeout_s / 4)
-        end = time.monotonic() + self.timeout_s
+        assert self._link is not None
         self._buf.clear()
-        while time.monotonic() < end:
-            try:
-                chunk = await asyncio.wait_for(self._reader.read(512), quiet)
-            except TimeoutError:
-                break
-            except (OSError, RuntimeError) as e:
-                raise _LinkLost(str(e) or type(e).__name__) from None
-            if not chunk:
-                raise _LinkLost("end of file")
+        try:
+            await self._link.discard(min(0.05, self.timeout_s / 4), self.timeout_s)
+        except LinkLost as e:
+            raise _LinkLost(str(e)) from None
         self._resync = False
 
     async def _close_link(self) -> None:
-        writer, self._writer, self._reader = self._writer, None, None
-        if writer is None:
-            return
-        writer.close()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(writer.wait_closed(), self.timeout_s)
+        link, self._link = self._link, None
+        if link is not None:
+            await link.close()

@@ -9,14 +9,22 @@ A driver names its link with one string:
 - ``"udp:HOST:PORT"``: UDP datagrams to one peer (VISCA over IP on 52381,
   MAVLink), see :func:`open_datagram`.
 
-Stream links (serial, TCP) give an ``(asyncio.StreamReader, asyncio.StreamWriter)``
-pair; :func:`open_stream` fails with a one-line ``ConnectionError`` naming the
-link, never a traceback from deep inside the transport.
+:func:`open_link` opens any of them as a :class:`ByteLink`: ``write`` (bytes out,
+bounded by the link's timeout), ``read`` (the bytes that came, or None after a
+timeout: a serial or TCP read returns what the stream has, a UDP read one
+datagram), ``discard`` (drop input until the device is quiet) and ``close``. A
+link that fails or reaches end of file raises :class:`LinkLost`; opening fails
+with a one-line ``ConnectionError`` naming the link, never a traceback from deep
+inside the transport. Every timed wait is ``async with asyncio.timeout(...)``,
+not ``asyncio.wait_for``: on Python 3.11 that can swallow a cancellation that
+arrives together with a result (see :mod:`damn.record`).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import time
 from dataclasses import dataclass, field
 
 
@@ -55,25 +63,116 @@ def parse_link(link: str) -> Link:
     )
 
 
+class LinkLost(ConnectionError):
+    """The link failed or reached end of file (the message says which)."""
+
+
+def _lost(e: BaseException) -> LinkLost:
+    return LinkLost(str(e) or type(e).__name__)
+
+
+class ByteLink:
+    """Bytes to and from one device: the same four calls for serial, TCP and UDP."""
+
+    link: Link
+
+    async def write(self, data: bytes) -> None:
+        """Send ``data``; ``TimeoutError`` when the device does not take it within the
+        link's timeout (flow control), :class:`LinkLost` when the link failed."""
+        raise NotImplementedError
+
+    async def read(self, timeout: float) -> bytes | None:
+        """The next bytes (a UDP link: the next datagram), or None after ``timeout``
+        seconds (at once when ``timeout <= 0``); :class:`LinkLost` when the link failed."""
+        raise NotImplementedError
+
+    async def discard(self, quiet: float, limit: float) -> None:
+        """Drop input until none arrives for ``quiet`` seconds, for at most ``limit``
+        seconds (late replies must not answer the next request)."""
+        end = time.monotonic() + limit
+        while time.monotonic() < end:
+            if await self.read(quiet) is None:
+                return
+
+    async def close(self) -> None:
+        """Close the link (bounded by its timeout; safe to call twice)."""
+        raise NotImplementedError
+
+
+class StreamLink(ByteLink):
+    """A serial or TCP link: an asyncio stream pair."""
+
+    def __init__(
+        self,
+        link: Link,
+        reader: asyncio.StreamReader,
+        writer: asyncio.StreamWriter,
+        timeout: float,
+    ) -> None:
+        self.link = link
+        self.reader = reader
+        self.writer = writer
+        self.timeout = timeout  # s, for a write's drain and for close
+        self._closed = False
+
+    async def write(self, data: bytes) -> None:
+        try:
+            self.writer.write(data)
+            async with asyncio.timeout(self.timeout):
+                await self.writer.drain()
+        except TimeoutError:
+            raise
+        except (OSError, RuntimeError) as e:  # RuntimeError: written after close
+            raise _lost(e) from None
+
+    async def read(self, timeout: float) -> bytes | None:
+        if timeout <= 0:
+            return None
+        try:
+            async with asyncio.timeout(timeout):
+                data = await self.reader.read(512)
+        except TimeoutError:
+            return None
+        except (OSError, RuntimeError) as e:
+            raise _lost(e) from None
+        if not data:
+            raise LinkLost("end of file")
+        return data
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(Exception):
+            async with asyncio.timeout(self.timeout):
+                await self.writer.drain()
+        self.writer.close()
+        with contextlib.suppress(Exception):
+            async with asyncio.timeout(self.timeout):
+                await self.writer.wait_closed()
+
+
 async def open_stream(
     link: str | Link, *, baudrate: int = 9600, timeout: float = 3.0
-) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
-    """Open a serial or TCP link as asyncio streams."""
+) -> StreamLink:
+    """Open a serial or TCP link (``timeout`` s to connect, then per write and on close)."""
     lk = parse_link(link) if isinstance(link, str) else link
     try:
-        if lk.kind == "tcp":
-            return await asyncio.wait_for(asyncio.open_connection(lk.target, lk.port), timeout)
-        if lk.kind == "serial":
-            try:
-                import serial_asyncio_fast
-            except ImportError as e:  # pragma: no cover - depends on the install
-                raise _MissingExtra(
-                    "serial links need pyserial-asyncio-fast: pip install 'damn[serial]'"
-                ) from e
-            return await asyncio.wait_for(
-                serial_asyncio_fast.open_serial_connection(url=lk.target, baudrate=baudrate),
-                timeout,
-            )
+        async with asyncio.timeout(timeout):
+            if lk.kind == "tcp":
+                reader, writer = await asyncio.open_connection(lk.target, lk.port)
+                return StreamLink(lk, reader, writer, timeout)
+            if lk.kind == "serial":
+                try:
+                    import serial_asyncio_fast
+                except ImportError as e:  # pragma: no cover - depends on the install
+                    raise _MissingExtra(
+                        "serial links need pyserial-asyncio-fast: pip install 'damn[serial]'"
+                    ) from e
+                reader, writer = await serial_asyncio_fast.open_serial_connection(
+                    url=lk.target, baudrate=baudrate
+                )
+                return StreamLink(lk, reader, writer, timeout)
     except _MissingExtra:
         raise
     except (OSError, TimeoutError, ValueError) as e:  # ConnectionRefusedError is an OSError
@@ -95,19 +194,28 @@ class _Inbox(asyncio.DatagramProtocol):
         self.errors += 1
 
 
-class Datagram:
-    """A UDP link to one peer: :meth:`send` never blocks, :meth:`recv` waits with a timeout."""
+class DatagramLink(ByteLink):
+    """A UDP link to one peer: :meth:`send` never blocks, :meth:`read` gives one datagram."""
 
-    def __init__(self, transport: asyncio.DatagramTransport, inbox: _Inbox) -> None:
+    def __init__(self, link: Link, transport: asyncio.DatagramTransport, inbox: _Inbox) -> None:
+        self.link = link
         self.transport = transport
         self.inbox = inbox
 
     def send(self, data: bytes) -> None:
-        self.transport.sendto(data)
+        """Send one datagram now (:class:`LinkLost` when the socket is gone)."""
+        try:
+            self.transport.sendto(data)
+        except (OSError, RuntimeError) as e:
+            raise _lost(e) from None
 
-    async def recv(self, timeout: float) -> bytes | None:
-        """The next datagram, or None after ``timeout`` seconds."""
-        try:  # asyncio.timeout, not wait_for: that can swallow a cancellation (damn.record)
+    async def write(self, data: bytes) -> None:
+        self.send(data)
+
+    async def read(self, timeout: float) -> bytes | None:
+        if timeout <= 0:
+            return None
+        try:
             async with asyncio.timeout(timeout):
                 return await self.inbox.queue.get()
         except TimeoutError:
@@ -120,11 +228,11 @@ class Datagram:
             out.append(self.inbox.queue.get_nowait())
         return out
 
-    def close(self) -> None:
+    async def close(self) -> None:
         self.transport.close()
 
 
-async def open_datagram(link: str | Link, *, local_port: int = 0) -> Datagram:
+async def open_datagram(link: str | Link, *, local_port: int = 0) -> DatagramLink:
     """Open a UDP link (``udp:HOST:PORT``) from ``local_port`` (0: any free port)."""
     lk = parse_link(link) if isinstance(link, str) else link
     if lk.kind != "udp":
@@ -138,4 +246,15 @@ async def open_datagram(link: str | Link, *, local_port: int = 0) -> Datagram:
         )
     except OSError as e:
         raise ConnectionError(f"cannot open {lk}: {e}") from e
-    return Datagram(transport, inbox)
+    return DatagramLink(lk, transport, inbox)
+
+
+async def open_link(
+    link: str | Link, *, baudrate: int = 9600, timeout: float = 3.0, local_port: int = 0
+) -> ByteLink:
+    """Open any link as a :class:`ByteLink`: ``baudrate`` for serial, ``timeout`` (s)
+    for serial and TCP, ``local_port`` for UDP."""
+    lk = parse_link(link) if isinstance(link, str) else link
+    if lk.kind == "udp":
+        return await open_datagram(lk, local_port=local_port)
+    return await open_stream(lk, baudrate=baudrate, timeout=timeout)

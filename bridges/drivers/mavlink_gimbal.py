@@ -65,7 +65,7 @@ import time
 from typing import Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import Datagram, Link, open_datagram, parse_link
+from bridges.drivers.links import DatagramLink, Link, open_datagram, parse_link
 
 log = logging.getLogger("damn.bridge.mavlink_gimbal")
 
@@ -249,7 +249,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self.on_close = on_close
 
         super().__init__()
-        self._dg: Datagram | None = None
+        self._dg: DatagramLink | None = None
         self._dialect: Any = None
         self._tx: Any = None
         self._rx: Any = None
@@ -288,7 +288,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         try:
             await self._handshake(deadline)
         except BaseException:
-            self._dg.close()
+            await self._dg.close()
             self._dg = None
             raise
         self._last_att = time.monotonic()
@@ -367,7 +367,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
                         float(self.gimbal_device_id),
                     )
                     self._in_control = False
-        self._dg.close()
+        await self._dg.close()
         self._dg = None
 
     def info(self) -> dict[str, int | str]:
@@ -457,7 +457,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
     async def _pump(self, timeout: float) -> bool:
         """Receive one datagram (or time out: False) and handle what it carries."""
         assert self._dg is not None
-        data = await self._dg.recv(max(0.0, timeout))
+        data = await self._dg.read(max(0.0, timeout))
         if data is None:
             return False
         try:

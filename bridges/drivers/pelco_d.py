@@ -62,7 +62,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, NoReturn
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import Datagram, open_datagram, open_stream, parse_link
+from bridges.drivers.links import ByteLink, LinkLost, open_link, parse_link
 
 SYNC = 0xFF
 SET_PAN = 0x4B
@@ -244,62 +244,6 @@ def wire_to_tilt(value: int, encoding: TiltEncoding = "down_positive") -> float:
     return math.radians((cdeg if encoding == "down_positive" else -cdeg) / 100.0)
 
 
-# ---------------------------------------------------------------------- link
-
-
-class _LinkLost(Exception):
-    pass
-
-
-class _Port:
-    """A stream (serial) or datagram (UDP) link with one write/read interface."""
-
-    def __init__(
-        self,
-        stream: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None,
-        datagram: Datagram | None = None,
-    ) -> None:
-        self.stream = stream
-        self.datagram = datagram
-
-    def write(self, data: bytes) -> None:
-        try:
-            if self.stream is not None:
-                self.stream[1].write(data)
-            elif self.datagram is not None:
-                self.datagram.send(data)
-        except (OSError, RuntimeError) as e:
-            raise _LinkLost(str(e) or type(e).__name__) from None
-
-    async def read(self, timeout: float) -> bytes | None:
-        """Some bytes, or None after ``timeout`` s."""
-        if timeout <= 0:
-            return None
-        if self.datagram is not None:
-            return await self.datagram.recv(timeout)
-        assert self.stream is not None
-        try:
-            data = await asyncio.wait_for(self.stream[0].read(256), timeout)
-        except TimeoutError:
-            return None
-        except (OSError, RuntimeError) as e:
-            raise _LinkLost(str(e) or type(e).__name__) from None
-        if not data:
-            raise _LinkLost("end of file")
-        return data
-
-    async def close(self, timeout: float) -> None:
-        if self.datagram is not None:
-            self.datagram.close()
-        if self.stream is not None:
-            writer = self.stream[1]
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(writer.drain(), timeout)
-            writer.close()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(writer.wait_closed(), timeout)
-
-
 # ---------------------------------------------------------------------- driver
 
 
@@ -353,7 +297,7 @@ class PelcoDDriver(HeadDriverBase):
         self.stop_on_close = stop_on_close
 
         super().__init__()
-        self._port: _Port | None = None
+        self._port: ByteLink | None = None
         self._decoder = FrameDecoder()
         self._items: deque[Frame | Ack] = deque()
         self._target: tuple[float, float] | None = None
@@ -381,23 +325,18 @@ class PelcoDDriver(HeadDriverBase):
         """
         self._bridge = bridge
         try:
-            if self.link.kind == "udp":
-                self._port = _Port(datagram=await open_datagram(self.link))
-            else:
-                self._port = _Port(
-                    stream=await open_stream(
-                        self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
-                    )
-                )
+            self._port = await open_link(
+                self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
+            )
         except OSError as e:
             if type(e) is ConnectionError:  # already one line naming the link
                 raise
             raise ConnectionError(f"cannot open {self.link}: {e}") from e
         try:
             await self._query()
-        except (_Timeout, _LinkLost) as e:
+        except (_Timeout, TimeoutError, LinkLost) as e:
             await self._close_port()
-            what = "no position reply" if isinstance(e, _Timeout) else str(e)
+            what = str(e) if isinstance(e, LinkLost) else "no position reply"
             raise ConnectionError(
                 f"Pelco-D address {self.address} on {self.link}: {what} within {self.timeout_s:g} s"
             ) from None
@@ -417,8 +356,8 @@ class PelcoDDriver(HeadDriverBase):
         await self._stop()
         handed_over = self._handed_over
         if self._port is not None and self.stop_on_close and not handed_over:
-            with contextlib.suppress(_LinkLost):
-                self._port.write(encode_stop(self.address))
+            with contextlib.suppress(LinkLost, TimeoutError):
+                await self._port.write(encode_stop(self.address))
         await self._close_port()
 
     def info(self) -> dict[str, int | str]:
@@ -444,11 +383,11 @@ class PelcoDDriver(HeadDriverBase):
         while True:
             period = self.period_s
             try:
-                self._write_target()
+                await self._write_target()
                 await self._query()
-            except _Timeout:
+            except (_Timeout, TimeoutError):
                 self._publish_fault()
-            except _LinkLost as e:
+            except LinkLost as e:
                 self._link_fault = f"link lost: {e}"
                 self._publish_fault()
                 period = max(period, 1.0)
@@ -458,7 +397,7 @@ class PelcoDDriver(HeadDriverBase):
                 next_t, delay = time.monotonic(), 0.0
             await asyncio.sleep(delay)
 
-    def _write_target(self) -> None:
+    async def _write_target(self) -> None:
         if self._target is None or self._port is None or self._link_fault:
             return  # never a position the bridge did not ask for
         now = time.monotonic()
@@ -472,16 +411,16 @@ class PelcoDDriver(HeadDriverBase):
             due = self.resend_s is not None and now - self._written_at[axis] >= self.resend_s
             if self._written[axis] == value and not due:
                 continue
-            self._port.write(encode(self.address, value))
+            await self._port.write(encode(self.address, value))
             self.sent += 1
             self._written[axis] = value
             self._written_at[axis] = now
 
     async def _query(self) -> None:
         assert self._port is not None
-        self._port.write(encode_query_pan(self.address))
+        await self._port.write(encode_query_pan(self.address))
         pan_value = await self._await_reply(PAN_REPLY)
-        self._port.write(encode_query_tilt(self.address))
+        await self._port.write(encode_query_tilt(self.address))
         tilt_value = await self._await_reply(TILT_REPLY)
         pan = wire_to_pan(pan_value, self.pan_clockwise)
         tilt = wire_to_tilt(tilt_value, self.tilt_encoding)
@@ -549,4 +488,4 @@ class PelcoDDriver(HeadDriverBase):
     async def _close_port(self) -> None:
         port, self._port = self._port, None
         if port is not None:
-            await port.close(self.timeout_s)
+            await port.close()

@@ -70,7 +70,14 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import Datagram, Link, open_datagram, open_stream, parse_link
+from bridges.drivers.links import (
+    ByteLink,
+    DatagramLink,
+    Link,
+    open_datagram,
+    open_stream,
+    parse_link,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -307,12 +314,9 @@ class _Channel:
 
 
 class _StreamChannel(_Channel):
-    def __init__(
-        self, driver: ViscaDriver, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
-    ) -> None:
+    def __init__(self, driver: ViscaDriver, link: ByteLink) -> None:
         super().__init__(driver)
-        self.reader = reader
-        self.writer = writer
+        self.link = link
         self.framer = Framer()
         self.pending: list[bytes] = []
 
@@ -320,19 +324,16 @@ class _StreamChannel(_Channel):
         if self.pending:
             frames, self.pending = self.pending, []
             return frames
-        try:
-            data = await asyncio.wait_for(self.reader.read(256), timeout)
-        except TimeoutError:
+        data = await self.link.read(timeout)  # LinkLost (a ConnectionError) at end of file
+        if data is None:
             return None
-        if not data:
-            raise ConnectionError("link closed by the device")
         before = self.framer.garbage
         frames = self.framer.feed(data)
         self.d.malformed += self.framer.garbage - before
         return frames
 
     async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
-        self.writer.write(frame)
+        await self.link.write(frame)
         deadline = time.monotonic() + self.d.reply_timeout_s
         while (remaining := deadline - time.monotonic()) > 0:
             frames = await self._frames(remaining)
@@ -347,13 +348,11 @@ class _StreamChannel(_Channel):
         return None
 
     async def close(self) -> None:
-        self.writer.close()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.writer.wait_closed(), 1.0)
+        await self.link.close()
 
 
 class _IpChannel(_Channel):
-    def __init__(self, driver: ViscaDriver, dg: Datagram) -> None:
+    def __init__(self, driver: ViscaDriver, dg: DatagramLink) -> None:
         super().__init__(driver)
         self.dg = dg
         self.seq = 1
@@ -390,7 +389,7 @@ class _IpChannel(_Channel):
             self.dg.send(msg)
             deadline = time.monotonic() + self.d.reply_timeout_s
             while (remaining := deadline - time.monotonic()) > 0:
-                data = await self.dg.recv(remaining)
+                data = await self.dg.read(remaining)
                 if data is None:
                     break
                 got = self._datagram(data)
@@ -430,7 +429,7 @@ class _IpChannel(_Channel):
         return r if isinstance(r, Reply) else None
 
     async def close(self) -> None:
-        self.dg.close()
+        await self.dg.close()
 
 
 # --------------------------------------------------------------------------- driver
@@ -544,10 +543,8 @@ class ViscaDriver(HeadDriverBase):
             dg = await open_datagram(self.link, local_port=self.local_port)
             self._chan = _IpChannel(self, dg)
         else:
-            reader, writer = await open_stream(
-                self.link, baudrate=self.baudrate, timeout=self.timeout_s
-            )
-            self._chan = _StreamChannel(self, reader, writer)
+            link = await open_stream(self.link, baudrate=self.baudrate, timeout=self.timeout_s)
+            self._chan = _StreamChannel(self, link)
         try:
             why = await self._chan.start(deadline)
             if not why:
