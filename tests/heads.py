@@ -1,4 +1,4 @@
-"""What the pan-tilt driver tests share: a stand-in bridge, a condition wait, a state log."""
+"""What the pan-tilt driver tests share: a driver context, a condition wait, a state log."""
 
 from __future__ import annotations
 
@@ -8,20 +8,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from bridges.drivers.context import DriverContext
+
 from damn.clock import SystemClock
 from damn.messages import HeadState
 from damn.pantilt import HeadDriver
 
 
-class FakeBridge:
-    """What a driver uses of its bridge: a name, a logger, a clock, the hand-over flag."""
-
-    def __init__(self, log: str = "test.head", **extra: Any) -> None:
-        self.name = "head"
-        self.log = logging.getLogger(log)
-        self.clock = SystemClock()
-        self.handed_over = False
-        self.__dict__.update(extra)
+def driver_context(log: str = "test.head", **kw: Any) -> DriverContext:
+    """The context a head driver gets from its bridge: name ``head``, a logger, the
+    system clock; ``handed_over`` (a callable) defaults to never."""
+    return DriverContext(name="head", log=logging.getLogger(log), clock=SystemClock(), **kw)
 
 
 async def until(cond: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:
@@ -67,11 +64,6 @@ class States:
     @property
     def last(self) -> HeadState:
         return self.seen[-1]
-
-
-def fake_bridge(log: str = "test.head", **extra: Any) -> Any:
-    """A :class:`FakeBridge` (the name the VISCA and MAVLink tests use)."""
-    return FakeBridge(log, **extra)
 
 
 class Rig:

@@ -34,7 +34,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from .conftest import free_port
-from .heads import FakeBridge, States, until
+from .heads import States, driver_context, until
 
 ROOT = Path(__file__).resolve().parent.parent
 PAN_RES = 92.5714  # arc-seconds per count (the emulator's default, a D46's 1/14 step)
@@ -55,7 +55,7 @@ def emu() -> Iterator[FlirPtuEmulator]:
 async def opened(link: str, **params: object) -> AsyncIterator[FlirPtuDriver]:
     params.setdefault("timeout_s", 0.5)
     drv = FlirPtuDriver(link=link, **params)  # type: ignore[arg-type]
-    await drv.open(FakeBridge("test.flir_ptu"))
+    await drv.open(driver_context("test.flir_ptu"))
     try:
         yield drv
     finally:
@@ -294,7 +294,7 @@ async def test_open_fails_when_the_device_never_answers(emu: FlirPtuEmulator) ->
     emu.mute = True
     drv = FlirPtuDriver(link=emu.pty_path, timeout_s=0.2)
     with pytest.raises(ConnectionError, match="no reply to ED"):
-        await drv.open(FakeBridge("test.flir_ptu"))
+        await drv.open(driver_context("test.flir_ptu"))
     assert drv.info()["timeouts"] == 1
     await drv.close()  # safe after a failed open
     assert emu.commands == []
@@ -305,7 +305,7 @@ async def test_open_fails_when_the_device_never_answers(emu: FlirPtuEmulator) ->
 async def test_open_fails_when_nothing_listens() -> None:
     drv = FlirPtuDriver(link=f"tcp:127.0.0.1:{free_port()}", timeout_s=0.2)
     with pytest.raises(ConnectionError, match="cannot open"):
-        await drv.open(FakeBridge("test.flir_ptu"))
+        await drv.open(driver_context("test.flir_ptu"))
     await drv.close()
 
 

@@ -37,7 +37,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from .conftest import free_port
-from .heads import FakeBridge, States, until
+from .heads import States, driver_context, until
 
 PAN_REPLY_90 = bytes.fromhex("FF 01 00 59 23 28 A5")  # 01+00+59+23+28 = 0xA5
 
@@ -53,7 +53,7 @@ async def opened(link: str, **params: object) -> AsyncIterator[PelcoDDriver]:
     params.setdefault("timeout_s", 0.5)
     params.setdefault("resend_s", None)
     drv = PelcoDDriver(link=link, **params)  # type: ignore[arg-type]
-    await drv.open(FakeBridge("test.pelco_d"))
+    await drv.open(driver_context("test.pelco_d"))
     try:
         yield drv
     finally:
@@ -341,7 +341,7 @@ async def test_open_fails_when_the_head_never_answers(why: str) -> None:
         emu.mute = why == "mute"
         drv = PelcoDDriver(link=emu.pty_path, address=1, timeout_s=0.2)
         with pytest.raises(ConnectionError, match="no position reply"):
-            await drv.open(FakeBridge("test.pelco_d"))
+            await drv.open(driver_context("test.pelco_d"))
         assert drv.info()["timeouts"] == 1
         await drv.close()  # safe after a failed open
         assert emu.commands == []
@@ -351,7 +351,7 @@ async def test_open_fails_when_the_head_never_answers(why: str) -> None:
 async def test_open_fails_on_a_missing_device() -> None:
     drv = PelcoDDriver(link="/dev/does-not-exist-pelco", timeout_s=0.2)
     with pytest.raises(ConnectionError, match="does-not-exist-pelco"):
-        await drv.open(FakeBridge("test.pelco_d"))
+        await drv.open(driver_context("test.pelco_d"))
     await drv.close()
 
 
@@ -360,5 +360,5 @@ async def test_open_fails_on_a_missing_device() -> None:
 async def test_udp_link_to_nobody_times_out() -> None:
     drv = PelcoDDriver(link=f"udp:127.0.0.1:{free_port()}", timeout_s=0.2)
     with pytest.raises(ConnectionError, match=r"no position reply|cannot open"):
-        await drv.open(FakeBridge("test.pelco_d"))
+        await drv.open(driver_context("test.pelco_d"))
     await drv.close()

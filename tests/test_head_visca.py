@@ -29,7 +29,7 @@ from bridges.emulators.visca import ViscaEmulator
 
 from damn.pantilt import HeadDriver
 
-from .heads import Rig, fake_bridge, until
+from .heads import Rig, driver_context, until
 
 H = bytes.fromhex
 
@@ -203,7 +203,7 @@ async def rig(emulator: ViscaEmulator) -> AsyncIterator[Rig]:
     driver = ViscaDriver(
         link=emulator.link, rate_hz=50.0, reply_timeout_s=0.3, fault_after_s=1.0, timeout_s=2.0
     )
-    await driver.open(fake_bridge("test.visca"))
+    await driver.open(driver_context("test.visca"))
     try:
         yield Rig(emulator, driver)
     finally:
@@ -350,7 +350,7 @@ async def test_open_fails_with_connection_error_when_the_device_never_answers(
     emulator.mute = True
     d = ViscaDriver(link=emulator.link, timeout_s=0.3)
     with pytest.raises(ConnectionError, match="VISCA head"):
-        await d.open(fake_bridge("test.visca"))
+        await d.open(driver_context("test.visca"))
     await d.close()  # safe after a failed open
     assert emulator.commands == []
     await ViscaDriver(link=emulator.link).close()  # and without one
@@ -364,24 +364,24 @@ async def test_open_fails_on_a_silent_udp_port_and_a_missing_serial_device() -> 
         port = s.getsockname()[1]
         d = ViscaDriver(link=f"udp:127.0.0.1:{port}", timeout_s=0.3)
         with pytest.raises(ConnectionError, match="sequence reset"):
-            await d.open(fake_bridge("test.visca"))
+            await d.open(driver_context("test.visca"))
         await d.close()
     d = ViscaDriver(link="/dev/nonexistent-visca-tty", timeout_s=0.3)
     with pytest.raises(ConnectionError):
-        await d.open(fake_bridge("test.visca"))
+        await d.open(driver_context("test.visca"))
     await d.close()
 
 
 @pytest.mark.timeout(30)
 async def test_close_holds_by_default_and_homes_when_asked(emulator: ViscaEmulator) -> None:
     d = ViscaDriver(link=emulator.link, rate_hz=50.0)
-    await d.open(fake_bridge("test.visca"))
+    await d.open(driver_context("test.visca"))
     d.send(0.1, 0.05, 0)
     await until(lambda: emulator.position != (0, 0) and len(emulator.commands) == 1, "move")
     await d.close()
     assert emulator.homes == 0
     d = ViscaDriver(link=emulator.link, rate_hz=50.0, on_close="home")
-    await d.open(fake_bridge("test.visca"))
+    await d.open(driver_context("test.visca"))
     await d.close()
     assert emulator.homes == 1
     await until(lambda: emulator.position == (0, 0), "home")

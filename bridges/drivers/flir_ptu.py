@@ -51,16 +51,14 @@ None keeps the device's setting), ``halt_on_close`` (True).
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 import re
 import time
 from dataclasses import dataclass
-from typing import Any, NoReturn
+from typing import ClassVar, NoReturn
 
-from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import ByteLink, LinkLost, open_link, parse_link
+from bridges.drivers.head_base import NoReply, PollingHeadDriver, QueryFailed
+from bridges.drivers.links import LinkLost
 
 DELIMITER = b" "
 """Ends every command this driver writes (the device also accepts CR)."""
@@ -145,19 +143,13 @@ def _is_text(line: bytes) -> bool:
 # ---------------------------------------------------------------------- driver
 
 
-class _Timeout(Exception):
-    """No reply within ``timeout_s``."""
-
-
-class _LinkLost(Exception):
-    """The link reached end of file or failed."""
-
-
-class FlirPtuDriver(HeadDriverBase):
+class FlirPtuDriver(PollingHeadDriver):
     """A FLIR / Directed Perception PTU (D46, D48, E-series) as a :class:`HeadDriver`.
 
     See the module docstring for the protocol and the parameters.
     """
+
+    protocol: ClassVar[str] = "FLIR PTU"
 
     def __init__(
         self,
@@ -172,132 +164,84 @@ class FlirPtuDriver(HeadDriverBase):
         tilt_speed: float | None = None,
         halt_on_close: bool = True,
     ) -> None:
-        self.link = parse_link(link)
-        if self.link.kind not in ("serial", "tcp"):
-            raise ValueError(f"link must be a serial device or 'tcp:HOST:PORT', got {link!r}")
-        if not isinstance(baudrate, int) or baudrate <= 0:
-            raise ValueError(f"baudrate must be a positive int, got {baudrate!r}")
+        super().__init__(
+            link=link,
+            kinds=("serial", "tcp"),
+            baudrate=baudrate,
+            poll_hz=poll_hz,
+            timeout_s=timeout_s,
+        )
         if pan_sign not in (1, -1):
             raise ValueError(f"pan_sign must be +1 or -1, got {pan_sign!r}")
         if tilt_sign not in (1, -1):
             raise ValueError(f"tilt_sign must be +1 or -1, got {tilt_sign!r}")
-        if not (math.isfinite(poll_hz) and poll_hz > 0):
-            raise ValueError(f"poll_hz must be > 0, got {poll_hz!r}")
-        if not (math.isfinite(timeout_s) and timeout_s > 0):
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
         for pname, speed in (("pan_speed", pan_speed), ("tilt_speed", tilt_speed)):
             if speed is not None and not (math.isfinite(speed) and speed > 0):
                 raise ValueError(f"{pname} must be > 0 rad/s (or None), got {speed!r}")
-        self.baudrate = baudrate
         self.pan_sign = pan_sign
         self.tilt_sign = tilt_sign
-        self.period_s = 1.0 / poll_hz
-        self.timeout_s = float(timeout_s)
         self.pan_speed = pan_speed
         self.tilt_speed = tilt_speed
         self.halt_on_close = halt_on_close
-
-        super().__init__()
-        self._link: ByteLink | None = None
         self._buf = bytearray()
         self._resync = False
-        self._seen_reply = False
         # device facts read at start-up
         self.resolution = (0.0, 0.0)  # arc-seconds per count: pan, tilt
         self.limits = (0, 0, 0, 0)  # counts: pan min, pan max, tilt min, tilt max
-        # targets (rad, damn frame) and what was written (counts) per axis
-        self._target: tuple[float, float] | None = None
-        self._written: list[int | None] = [None, None]
+        self._written: list[int | None] = [None, None]  # counts per axis
         self._cmd_error = ["", ""]
         self._query_error = ""
-        self._link_fault = ""
-        self._silent = False
-        self._last_reply = 0.0
-        self._last_meas: tuple[float, float, float] | None = None  # monotonic s, pan, tilt
-        # counters
-        self.replies = 0
         self.malformed = 0
         self.unsolicited = 0
-        self.timeouts = 0
-        self.errors = 0
-        self.sent = 0
 
-    # ------------------------------------------------------------------ HeadDriver
+    # ------------------------------------------------------------------ the hooks
 
-    async def open(self, bridge: Any) -> None:
-        """Open the link, run the start-up queries, start the poll task.
+    async def write_target(self, pan: float, tilt: float) -> None:
+        """``PP<n>`` / ``TP<n>`` for an axis whose target, in counts, changed."""
+        pan_c = self._clip(angle_to_counts(pan, self.resolution[0], self.pan_sign), 0)
+        tilt_c = self._clip(angle_to_counts(tilt, self.resolution[1], self.tilt_sign), 1)
+        for axis, name, counts in ((0, "PP", pan_c), (1, "TP", tilt_c)):
+            if self._written[axis] == counts:
+                continue
+            self.sent += 1
+            reply = await self._exchange(name, counts)  # NoReply: retried next cycle
+            self._written[axis] = counts
+            self._cmd_error[axis] = "" if reply.ok else reply.text
 
-        ``ConnectionError`` when the link cannot be opened or a start-up query
-        gets no usable reply within ``timeout_s``.
-        """
-        self._bridge = bridge
-        try:
-            self._link = await open_link(
-                self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
-            )
-        except OSError as e:
-            if type(e) is ConnectionError:  # already one line naming the link
-                raise
-            raise ConnectionError(f"cannot open {self.link}: {e}") from e
-        try:
-            await self._startup()
-        except BaseException:
-            await self._close_link()
-            raise
-        bridge.log.info(
-            "FLIR PTU on %s: resolution %.4f/%.4f arcsec, limits pan %d..%d tilt %d..%d",
-            self.link,
-            *self.resolution,
-            *self.limits,
+    async def query_state(self) -> tuple[float, float]:
+        """``PP`` and ``TP`` queries: the position in counts, as damn angles."""
+        values: list[float] = []
+        for name in ("PP", "TP"):
+            reply = await self._exchange(name)
+            try:
+                values.append(reply_number(reply))
+            except ValueError:
+                if reply.ok:
+                    self.malformed += 1
+                    self._query_error = f"unreadable {name} reply"
+                else:
+                    self._query_error = reply.text
+                raise QueryFailed(f"unusable reply to {name}: {reply.text}") from None
+        self._query_error = ""
+        return (
+            counts_to_angle(values[0], self.resolution[0], self.pan_sign),
+            counts_to_angle(values[1], self.resolution[1], self.tilt_sign),
         )
-        self._start(self._run(), "flir-ptu")
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        """Queue the newest target (rad, damn frame); the poll task writes it."""
-        if math.isfinite(pan) and math.isfinite(tilt):
-            self._target = (pan, tilt)
-
-    async def close(self) -> None:
-        """Stop the poll task, halt the head (``H``), close the link."""
-        await self._stop()
-        handed_over = self._handed_over
-        if self._link is not None and self.halt_on_close and not handed_over:
-            with contextlib.suppress(_Timeout, _LinkLost, OSError):
-                await self._exchange("H", None)
-        await self._close_link()
-
-    def info(self) -> dict[str, int | str]:
-        """Counters and the device facts read at start-up."""
-        return {
-            "link": str(self.link),
-            "replies": self.replies,
-            "malformed": self.malformed,
-            "unsolicited": self.unsolicited,
-            "timeouts": self.timeouts,
-            "errors": self.errors,
-            "sent": self.sent,
-            "resolution": f"{self.resolution[0]:g},{self.resolution[1]:g}",
-            "limits": ",".join(str(v) for v in self.limits),
-            "fault": self._fault(),
-        }
-
-    # ------------------------------------------------------------------ start-up
-
-    async def _startup(self) -> None:
+    async def start_up(self) -> None:
+        """Echo off, terse replies, resolution, limits, speeds, then the position."""
         for name in ("ED", "FT"):  # echo off first: later replies are then bare
             reply = await self._startup_exchange(name)
             if not reply.ok:
-                self._log().warning("FLIR PTU on %s: %s refused: %s", self.link, name, reply.text)
+                self.ctx.log.warning("%s: %s refused: %s", self.device, name, reply.text)
         pan_res = await self._startup_number("PR")
         tilt_res = await self._startup_number("TR")
         if not (pan_res > 0 and tilt_res > 0):
-            raise ConnectionError(
-                f"FLIR PTU on {self.link}: bad resolution {pan_res:g}/{tilt_res:g} arcsec"
-            )
+            raise ConnectionError(f"{self.device}: bad resolution {pan_res:g}/{tilt_res:g} arcsec")
         self.resolution = (pan_res, tilt_res)
         lim = [round(await self._startup_number(q)) for q in ("PN", "PX", "TN", "TX")]
         if not (lim[0] <= lim[1] and lim[2] <= lim[3]):
-            raise ConnectionError(f"FLIR PTU on {self.link}: bad limits {lim}")
+            raise ConnectionError(f"{self.device}: bad limits {lim}")
         self.limits = (lim[0], lim[1], lim[2], lim[3])
         for name, speed, res in (
             ("PS", self.pan_speed, pan_res),
@@ -307,20 +251,51 @@ class FlirPtuDriver(HeadDriverBase):
                 counts = max(1, angle_to_counts(speed, res, 1))
                 reply = await self._startup_exchange(name, counts)
                 if not reply.ok:
-                    raise ConnectionError(
-                        f"FLIR PTU on {self.link}: {name}{counts} refused: {reply.text}"
-                    )
-        await self._query_position(startup=True)
+                    raise ConnectionError(f"{self.device}: {name}{counts} refused: {reply.text}")
+        try:
+            self._measure(*await self.query_state())
+        except NoReply:
+            raise ConnectionError(
+                f"{self.device}: no reply to the position query within {self.timeout_s:g} s"
+            ) from None
+        except QueryFailed as e:
+            raise ConnectionError(f"{self.device}: {e}") from None
+        self.ctx.log.info(
+            "%s: resolution %.4f/%.4f arcsec, limits pan %d..%d tilt %d..%d",
+            self.device,
+            *self.resolution,
+            *self.limits,
+        )
+
+    async def on_close(self) -> None:
+        """``H``: halt, the head holds where it is."""
+        if self.halt_on_close:
+            await self._exchange("H", None)
+
+    def device_fault(self) -> str:
+        errs = [e for e in (*self._cmd_error, self._query_error) if e]
+        return f"device error: {errs[0]}" if errs else ""
+
+    def extra_info(self) -> dict[str, int | str]:
+        """Reply accounting and the device facts read at start-up."""
+        return {
+            "malformed": self.malformed,
+            "unsolicited": self.unsolicited,
+            "resolution": f"{self.resolution[0]:g},{self.resolution[1]:g}",
+            "limits": ",".join(str(v) for v in self.limits),
+        }
+
+    # ------------------------------------------------------------------ start-up
 
     async def _startup_exchange(self, name: str, value: int | None = None) -> Reply:
         try:
             return await self._exchange(name, value)
-        except _Timeout:
+        except NoReply:
             raise ConnectionError(
-                f"FLIR PTU on {self.link}: no reply to {name} within {self.timeout_s:g} s"
+                f"{self.device}: no reply to {name} within {self.timeout_s:g} s"
             ) from None
-        except _LinkLost as e:
-            raise ConnectionError(f"FLIR PTU on {self.link}: {e}") from None
+        except LinkLost as e:
+            raise ConnectionError(f"{self.device}: {e}") from None
 
     async def _startup_number(self, name: str) -> float:
         reply = await self._startup_exchange(name)
@@ -328,115 +303,25 @@ class FlirPtuDriver(HeadDriverBase):
             return reply_number(reply)
         except ValueError:
             raise ConnectionError(
-                f"FLIR PTU on {self.link}: unusable reply to {name}: "
-                f"{'*' if reply.ok else '!'} {reply.text}"
+                f"{self.device}: unusable reply to {name}: {'*' if reply.ok else '!'} {reply.text}"
             ) from None
-
-    # ------------------------------------------------------------------ the poll task
-
-    async def _run(self) -> None:
-        next_t = time.monotonic()
-        while True:
-            period = self.period_s
-            try:
-                await self._write_target()
-                await self._query_position()
-            except _Timeout:
-                self._publish_fault()
-            except _LinkLost as e:
-                self._link_fault = f"link lost: {e}"
-                self._publish_fault()
-                period = max(period, 1.0)  # nothing to do but report, once a second
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < 0:
-                next_t, delay = time.monotonic(), 0.0
-            await asyncio.sleep(delay)
-
-    async def _write_target(self) -> None:
-        if self._target is None or self._link_fault:
-            return  # never a position the bridge did not ask for
-        pan_c = self._clip(angle_to_counts(self._target[0], self.resolution[0], self.pan_sign), 0)
-        tilt_c = self._clip(angle_to_counts(self._target[1], self.resolution[1], self.tilt_sign), 1)
-        for axis, name, counts in ((0, "PP", pan_c), (1, "TP", tilt_c)):
-            if self._written[axis] == counts:
-                continue
-            self.sent += 1
-            reply = await self._exchange(name, counts)  # _Timeout: retried next cycle
-            self._written[axis] = counts
-            self._cmd_error[axis] = "" if reply.ok else reply.text
-
-    async def _query_position(self, startup: bool = False) -> None:
-        values: list[float] = []
-        for name in ("PP", "TP"):
-            reply = await (self._startup_exchange(name) if startup else self._exchange(name))
-            try:
-                values.append(reply_number(reply))
-            except ValueError:
-                if reply.ok:
-                    self.malformed += 1
-                    self._query_error = f"unreadable {name} reply"
-                else:
-                    self._query_error = reply.text
-                if startup:
-                    raise ConnectionError(
-                        f"FLIR PTU on {self.link}: unusable reply to {name}: {reply.text}"
-                    ) from None
-                self._publish_fault()
-                return
-        self._query_error = ""
-        pan = counts_to_angle(values[0], self.resolution[0], self.pan_sign)
-        tilt = counts_to_angle(values[1], self.resolution[1], self.tilt_sign)
-        now = time.monotonic()
-        pan_rate = tilt_rate = 0.0
-        if self._last_meas is not None and now > self._last_meas[0]:
-            dt = now - self._last_meas[0]
-            pan_rate = (pan - self._last_meas[1]) / dt
-            tilt_rate = (tilt - self._last_meas[2]) / dt
-        self._last_meas = (now, pan, tilt)
-        self._publish(pan, tilt, pan_rate, tilt_rate)
 
     def _clip(self, counts: int, axis: int) -> int:
         lo, hi = self.limits[2 * axis], self.limits[2 * axis + 1]
         return min(max(counts, lo), hi)
 
-    # ------------------------------------------------------------------ state
-
-    def _fault(self) -> str:
-        if self._link_fault:
-            return self._link_fault
-        if self._silent:
-            age = time.monotonic() - self._last_reply
-            return f"no reply for {age:.1f} s"
-        errs = [e for e in (*self._cmd_error, self._query_error) if e]
-        return f"device error: {errs[0]}" if errs else ""
-
-    def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._report(pan, tilt, pan_rate, tilt_rate, self._fault())
-
-    def _publish_fault(self) -> None:
-        """A state with the last measured angles (no rates) and the current fault."""
-        if self._last_meas is not None:
-            self._publish(self._last_meas[1], self._last_meas[2], 0.0, 0.0)
-
-    def _log(self) -> Any:
-        return self._bridge.log
-
-    # ------------------------------------------------------------------ link
+    # ------------------------------------------------------------------ exchanges
 
     async def _exchange(self, name: str, value: int | None = None) -> Reply:
-        """Write one command, return its reply; ``_Timeout`` after ``timeout_s``."""
-        assert self._link is not None
+        """Write one command, return its reply; :class:`NoReply` after ``timeout_s``."""
         if self._resync:
             await self._drain_quiet()
         data = encode_command(name, value)
         deadline = time.monotonic() + self.timeout_s
         try:
-            await self._link.write(data)
+            await self.port.write(data)
         except TimeoutError:
             self._timed_out()
-        except LinkLost as e:
-            raise _LinkLost(str(e)) from None
         pending = data[:-1].decode("ascii")
         while True:
             line = await self._read_line(deadline)
@@ -446,34 +331,25 @@ class FlirPtuDriver(HeadDriverBase):
                 continue
             reply = decode_line(line, pending)
             if reply is None:
-                if not self._seen_reply and _is_text(line):
+                if self.replies == 0 and _is_text(line):
                     self.unsolicited += 1
-                    self._log().info("FLIR PTU on %s says: %r", self.link, line)
+                    self.ctx.log.info("%s says: %r", self.device, line)
                 else:
                     self.malformed += 1
-                    self._log().debug("FLIR PTU on %s: skipped %r", self.link, line)
+                    self.ctx.log.debug("%s: skipped %r", self.device, line)
                 continue
-            self._seen_reply = True
-            self.replies += 1
-            self._silent = False
-            self._last_reply = time.monotonic()
+            self.heard()
             if not reply.ok:
                 self.errors += 1
-                self._log().warning("FLIR PTU on %s: %s -> ! %s", self.link, pending, reply.text)
+                self.ctx.log.warning("%s: %s -> ! %s", self.device, pending, reply.text)
             return reply
 
     def _timed_out(self) -> NoReturn:
-        self.timeouts += 1
-        self._resync = True
-        if not self._silent:
-            self._silent = True
-            if not self._seen_reply:
-                self._last_reply = time.monotonic() - self.timeout_s
-        raise _Timeout
+        self._resync = True  # a late reply must not answer the next command
+        self.no_reply()
 
     async def _read_line(self, deadline: float) -> bytes | None:
         """The next line (without CR LF), or None at ``deadline`` (time.monotonic)."""
-        assert self._link is not None
         while True:
             nl = self._buf.find(b"\n")
             if nl >= 0:
@@ -486,25 +362,13 @@ class FlirPtuDriver(HeadDriverBase):
             if len(self._buf) > MAX_LINE:
                 self.malformed += 1
                 self._buf.clear()
-            try:
-                chunk = await self._link.read(deadline - time.monotonic())
-            except LinkLost as e:
-                raise _LinkLost(str(e)) from None
+            chunk = await self.port.read(deadline - time.monotonic())
             if chunk is None:
                 return None
             self._buf += chunk
 
     async def _drain_quiet(self) -> None:
         """Discard input until none arrives for a short while (late replies)."""
-        assert self._link is not None
         self._buf.clear()
-        try:
-            await self._link.discard(min(0.05, self.timeout_s / 4), self.timeout_s)
-        except LinkLost as e:
-            raise _LinkLost(str(e)) from None
+        await self.port.discard(min(0.05, self.timeout_s / 4), self.timeout_s)
         self._resync = False
-
-    async def _close_link(self) -> None:
-        link, self._link = self._link, None
-        if link is not None:
-            await link.close()

@@ -259,7 +259,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self._in_control = False
         self._last_att = 0.0  # monotonic time of the last valid attitude
         self._last_timeout = 0.0
-        self._measured: tuple[float, float] = (0.0, 0.0)
+        self._angles: tuple[float, float] = (0.0, 0.0)  # the last valid (pan, tilt), rad
         self._failure = ""
         self._control_fault = ""
         self.limits: dict[str, float] = {}
@@ -275,7 +275,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
 
     async def open(self, bridge: Any) -> None:
         """Find the manager, take primary control, start the task (``timeout_s`` bound)."""
-        self._bridge = bridge
+        self._bind(bridge)
         from pymavlink.dialects.v20 import common  # type: ignore[import-untyped, unused-ignore]
 
         self._dialect = common
@@ -546,7 +546,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self._failure = f"device failure: {', '.join(failures)}" if failures else ""
         self._last_att = time.monotonic()
         pan, tilt, pan_rate, tilt_rate = head
-        self._measured = (pan, tilt)
+        self._angles = (pan, tilt)
         self._publish(pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
@@ -572,7 +572,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
                     self.timeouts += 1
                     self._last_timeout = now
                 if silent > self.fault_after_s:
-                    self._publish(*self._measured, 0.0, 0.0)
+                    self._publish(*self._angles, 0.0, 0.0)
             try:
                 await self._pump(max(0.0, min(next_sp, next_hb) - time.monotonic()))
             except OSError as e:

@@ -53,16 +53,13 @@ set the head's DIP switches and this to the same value), ``address`` (1),
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Literal, NoReturn
+from typing import ClassVar, Literal
 
-from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import ByteLink, LinkLost, open_link, parse_link
+from bridges.drivers.head_base import PollingHeadDriver, positive
 
 SYNC = 0xFF
 SET_PAN = 0x4B
@@ -247,15 +244,13 @@ def wire_to_tilt(value: int, encoding: TiltEncoding = "down_positive") -> float:
 # ---------------------------------------------------------------------- driver
 
 
-class _Timeout(Exception):
-    pass
-
-
-class PelcoDDriver(HeadDriverBase):
+class PelcoDDriver(PollingHeadDriver):
     """A Pelco-D head with absolute positioning and position queries, as a :class:`HeadDriver`.
 
     See the module docstring for the protocol and the parameters.
     """
+
+    protocol: ClassVar[str] = "Pelco-D"
 
     def __init__(
         self,
@@ -270,140 +265,41 @@ class PelcoDDriver(HeadDriverBase):
         resend_s: float | None = 1.0,
         stop_on_close: bool = True,
     ) -> None:
-        self.link = parse_link(link)
-        if self.link.kind not in ("serial", "udp"):
-            raise ValueError(f"link must be a serial device or 'udp:HOST:PORT', got {link!r}")
-        if not isinstance(baudrate, int) or baudrate <= 0:
-            raise ValueError(f"baudrate must be a positive int, got {baudrate!r}")
+        super().__init__(
+            link=link,
+            kinds=("serial", "udp"),
+            baudrate=baudrate,
+            poll_hz=poll_hz,
+            timeout_s=timeout_s,
+        )
         if not isinstance(address, int) or not 1 <= address <= 255:
             raise ValueError(f"address must be an int in 1..255, got {address!r}")
         if tilt_encoding not in TILT_ENCODINGS:
             raise ValueError(
                 f"tilt_encoding must be one of {', '.join(TILT_ENCODINGS)}, got {tilt_encoding!r}"
             )
-        if not (math.isfinite(poll_hz) and poll_hz > 0):
-            raise ValueError(f"poll_hz must be > 0, got {poll_hz!r}")
-        if not (math.isfinite(timeout_s) and timeout_s > 0):
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
-        if resend_s is not None and not (math.isfinite(resend_s) and resend_s > 0):
-            raise ValueError(f"resend_s must be > 0 (or None), got {resend_s!r}")
-        self.baudrate = baudrate
+        self.resend_s = None if resend_s is None else positive("resend_s", resend_s)
         self.address = address
+        self.device = f"Pelco-D address {address} on {self.link}"
         self.pan_clockwise = bool(pan_clockwise)
         self.tilt_encoding: TiltEncoding = tilt_encoding
-        self.period_s = 1.0 / poll_hz
-        self.timeout_s = float(timeout_s)
-        self.resend_s = resend_s
         self.stop_on_close = stop_on_close
-
-        super().__init__()
-        self._port: ByteLink | None = None
         self._decoder = FrameDecoder()
         self._items: deque[Frame | Ack] = deque()
-        self._target: tuple[float, float] | None = None
-        self._written: list[int | None] = [None, None]
-        self._written_at = [0.0, 0.0]
-        self._silent = False
-        self._last_reply = 0.0
-        self._link_fault = ""
-        self._last_meas: tuple[float, float, float] | None = None  # monotonic s, pan, tilt
-        self.replies = 0
+        self._written: list[int | None] = [None, None]  # wire values per axis
+        self._written_at = [0.0, 0.0]  # time.monotonic() of each axis's last write
         self.acks = 0
         self.foreign = 0
-        self.timeouts = 0
-        self.errors = 0
-        self.sent = 0
         self.out_of_range = 0
 
-    # ------------------------------------------------------------------ HeadDriver
+    # ------------------------------------------------------------------ the hooks
 
-    async def open(self, bridge: Any) -> None:
-        """Open the link, query pan and tilt once, start the poll task.
-
-        ``ConnectionError`` when the link cannot be opened or the head does not
-        answer within ``timeout_s``.
-        """
-        self._bridge = bridge
-        try:
-            self._port = await open_link(
-                self.link, baudrate=self.baudrate, timeout=max(self.timeout_s, 1.0)
-            )
-        except OSError as e:
-            if type(e) is ConnectionError:  # already one line naming the link
-                raise
-            raise ConnectionError(f"cannot open {self.link}: {e}") from e
-        try:
-            await self._query()
-        except (_Timeout, TimeoutError, LinkLost) as e:
-            await self._close_port()
-            what = str(e) if isinstance(e, LinkLost) else "no position reply"
-            raise ConnectionError(
-                f"Pelco-D address {self.address} on {self.link}: {what} within {self.timeout_s:g} s"
-            ) from None
-        except BaseException:
-            await self._close_port()
-            raise
-        bridge.log.info("Pelco-D address %d on %s answers", self.address, self.link)
-        self._start(self._run(), "pelco-d")
-
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        """Queue the newest target (rad, damn frame); the poll task writes it."""
-        if math.isfinite(pan) and math.isfinite(tilt):
-            self._target = (pan, tilt)
-
-    async def close(self) -> None:
-        """Stop the poll task, send the stop command (the head holds), close the link."""
-        await self._stop()
-        handed_over = self._handed_over
-        if self._port is not None and self.stop_on_close and not handed_over:
-            with contextlib.suppress(LinkLost, TimeoutError):
-                await self._port.write(encode_stop(self.address))
-        await self._close_port()
-
-    def info(self) -> dict[str, int | str]:
-        """Counters."""
-        return {
-            "link": str(self.link),
-            "address": self.address,
-            "replies": self.replies,
-            "acks": self.acks,
-            "foreign": self.foreign,
-            "malformed": self._decoder.malformed + self.out_of_range,
-            "garbage_bytes": self._decoder.garbage_bytes,
-            "timeouts": self.timeouts,
-            "errors": self.errors,
-            "sent": self.sent,
-            "fault": self._fault(),
-        }
-
-    # ------------------------------------------------------------------ the poll task
-
-    async def _run(self) -> None:
-        next_t = time.monotonic()
-        while True:
-            period = self.period_s
-            try:
-                await self._write_target()
-                await self._query()
-            except (_Timeout, TimeoutError):
-                self._publish_fault()
-            except LinkLost as e:
-                self._link_fault = f"link lost: {e}"
-                self._publish_fault()
-                period = max(period, 1.0)
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < 0:
-                next_t, delay = time.monotonic(), 0.0
-            await asyncio.sleep(delay)
-
-    async def _write_target(self) -> None:
-        if self._target is None or self._port is None or self._link_fault:
-            return  # never a position the bridge did not ask for
+    async def write_target(self, pan: float, tilt: float) -> None:
+        """Set-pan / set-tilt for an axis whose wire value changed, or every ``resend_s``."""
         now = time.monotonic()
         values = (
-            pan_to_wire(self._target[0], self.pan_clockwise),
-            tilt_to_wire(self._target[1], self.tilt_encoding),
+            pan_to_wire(pan, self.pan_clockwise),
+            tilt_to_wire(tilt, self.tilt_encoding),
         )
         for axis, (encode, value) in enumerate(
             zip((encode_set_pan, encode_set_tilt), values, strict=True)
@@ -411,31 +307,41 @@ class PelcoDDriver(HeadDriverBase):
             due = self.resend_s is not None and now - self._written_at[axis] >= self.resend_s
             if self._written[axis] == value and not due:
                 continue
-            await self._port.write(encode(self.address, value))
+            await self.port.write(encode(self.address, value))
             self.sent += 1
             self._written[axis] = value
             self._written_at[axis] = now
 
-    async def _query(self) -> None:
-        assert self._port is not None
-        await self._port.write(encode_query_pan(self.address))
+    async def query_state(self) -> tuple[float, float]:
+        """Query pan, then tilt, each answered within ``timeout_s``."""
+        await self.port.write(encode_query_pan(self.address))
         pan_value = await self._await_reply(PAN_REPLY)
-        await self._port.write(encode_query_tilt(self.address))
+        await self.port.write(encode_query_tilt(self.address))
         tilt_value = await self._await_reply(TILT_REPLY)
-        pan = wire_to_pan(pan_value, self.pan_clockwise)
-        tilt = wire_to_tilt(tilt_value, self.tilt_encoding)
-        now = time.monotonic()
-        pan_rate = tilt_rate = 0.0
-        if self._last_meas is not None and now > self._last_meas[0]:
-            dt = now - self._last_meas[0]
-            dpan = math.remainder(pan - self._last_meas[1], math.tau)
-            pan_rate, tilt_rate = dpan / dt, (tilt - self._last_meas[2]) / dt
-        self._last_meas = (now, pan, tilt)
-        self._publish(pan, tilt, pan_rate, tilt_rate)
+        return (
+            wire_to_pan(pan_value, self.pan_clockwise),
+            wire_to_tilt(tilt_value, self.tilt_encoding),
+        )
+
+    async def on_close(self) -> None:
+        """The all-zero command: the head stops and holds."""
+        if self.stop_on_close:
+            await self.port.write(encode_stop(self.address))
+
+    def extra_info(self) -> dict[str, int | str]:
+        """The address and the frame accounting."""
+        return {
+            "address": self.address,
+            "acks": self.acks,
+            "foreign": self.foreign,
+            "malformed": self._decoder.malformed + self.out_of_range,
+            "garbage_bytes": self._decoder.garbage_bytes,
+        }
+
+    # ------------------------------------------------------------------ replies
 
     async def _await_reply(self, cmd2: int) -> int:
-        """The value of the next answer with this cmd2; ``_Timeout`` after ``timeout_s``."""
-        assert self._port is not None
+        """The value of the next answer with this cmd2; :class:`NoReply` after ``timeout_s``."""
         deadline = time.monotonic() + self.timeout_s
         while True:
             while self._items:
@@ -448,44 +354,13 @@ class PelcoDDriver(HeadDriverBase):
                     if not 0 <= item.value < FULL_TURN:
                         self.out_of_range += 1
                         continue
-                    self.replies += 1
-                    self._silent = False
-                    self._last_reply = time.monotonic()
+                    self.heard()
                     if item.cmd2 == cmd2:
                         return item.value
                     # an answer to another query (late, or zoom/focus): not this one
                 else:
                     self.foreign += 1  # a command frame from another controller
-            data = await self._port.read(deadline - time.monotonic())
+            data = await self.port.read(deadline - time.monotonic())
             if data is None:
-                self._timed_out()
+                self.no_reply()
             self._items.extend(self._decoder.feed(data))
-
-    def _timed_out(self) -> NoReturn:
-        self.timeouts += 1
-        if not self._silent:
-            self._silent = True
-            if self.replies == 0:
-                self._last_reply = time.monotonic() - self.timeout_s
-        raise _Timeout
-
-    # ------------------------------------------------------------------ state
-
-    def _fault(self) -> str:
-        if self._link_fault:
-            return self._link_fault
-        if self._silent:
-            return f"no reply for {time.monotonic() - self._last_reply:.1f} s"
-        return ""
-
-    def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
-        self._report(pan, tilt, pan_rate, tilt_rate, self._fault())
-
-    def _publish_fault(self) -> None:
-        if self._last_meas is not None:
-            self._publish(self._last_meas[1], self._last_meas[2], 0.0, 0.0)
-
-    async def _close_port(self) -> None:
-        port, self._port = self._port, None
-        if port is not None:
-            await port.close()

@@ -523,7 +523,6 @@ class ViscaDriver(HeadDriverBase):
         self._last_ok = 0.0  # monotonic time of the last valid reply
         self._cmd_fault = ""
         self._inq_fault = ""
-        self._measured: tuple[int, float, float] | None = None  # stamp_ns, pan, tilt
         # counters
         self.replies = 0
         self.malformed = 0
@@ -537,7 +536,7 @@ class ViscaDriver(HeadDriverBase):
 
     async def open(self, bridge: Any) -> None:
         """Open the link, check the head answers within ``timeout_s``, start the task."""
-        self._bridge = bridge
+        self._bind(bridge)
         deadline = time.monotonic() + self.timeout_s
         if self.link.kind == "udp":
             dg = await open_datagram(self.link, local_port=self.local_port)
@@ -567,7 +566,7 @@ class ViscaDriver(HeadDriverBase):
             if r is None:
                 continue
             if r.kind == "position":
-                self._measure(r)
+                self._position(r)
                 return ""
             why = f"device error: {r.error} (to the pan-tilt inquiry)"
             await asyncio.sleep(min(self.reply_timeout_s, max(0.0, deadline - time.monotonic())))
@@ -654,20 +653,12 @@ class ViscaDriver(HeadDriverBase):
         retry = self.period_s if r.code in RETRY_NEXT_CYCLE else ERROR_RETRY_S
         self._retry_at = time.monotonic() + retry
 
-    def _measure(self, r: Reply) -> None:
-        now_ns = int(self._bridge.clock.now_ns())
-        pan = counts_to_angle(r.pan, self.pan_counts_per_deg, self.pan_sign)
-        tilt = counts_to_angle(r.tilt, self.tilt_counts_per_deg, self.tilt_sign)
-        pan_rate = tilt_rate = 0.0
-        if self._measured is not None and now_ns > self._measured[0]:
-            dt = (now_ns - self._measured[0]) / 1e9
-            pan_rate = (pan - self._measured[1]) / dt
-            tilt_rate = (tilt - self._measured[2]) / dt
-        self._measured = (now_ns, pan, tilt)
-        self._publish(now_ns, pan, tilt, pan_rate, tilt_rate)
-
-    def _publish(self, now_ns: int, pan: float, tilt: float, pr: float, tr: float) -> None:
-        self._report(pan, tilt, pr, tr, self.fault(), stamp_ns=now_ns)
+    def _position(self, r: Reply) -> None:
+        """Report a position reply (counts) as damn angles."""
+        self._measure(
+            counts_to_angle(r.pan, self.pan_counts_per_deg, self.pan_sign),
+            counts_to_angle(r.tilt, self.tilt_counts_per_deg, self.tilt_sign),
+        )
 
     async def _write_target(self, target: tuple[int, int]) -> None:
         assert self._chan is not None
@@ -690,14 +681,13 @@ class ViscaDriver(HeadDriverBase):
             self.timeouts += 1
         elif r.kind == "position":
             self._inq_fault = ""
-            self._measure(r)
+            self._position(r)
             return
         else:
             self.errors += 1
             self._inq_fault = f"device error: {r.error}"
         # no fresh position: republish the last one with the fault
-        if self._measured is not None:
-            self._publish(int(self._bridge.clock.now_ns()), *self._measured[1:], 0.0, 0.0)
+        self._report_held()
 
     async def _run(self) -> None:
         next_poll = time.monotonic()
