@@ -252,14 +252,7 @@ class FlirPtuDriver(PollingHeadDriver):
                 reply = await self._startup_exchange(name, counts)
                 if not reply.ok:
                     raise ConnectionError(f"{self.device}: {name}{counts} refused: {reply.text}")
-        try:
-            self._measure(*await self.query_state())
-        except NoReply:
-            raise ConnectionError(
-                f"{self.device}: no reply to the position query within {self.timeout_s:g} s"
-            ) from None
-        except QueryFailed as e:
-            raise ConnectionError(f"{self.device}: {e}") from None
+        await super().start_up()  # the first position
         self.ctx.log.info(
             "%s: resolution %.4f/%.4f arcsec, limits pan %d..%d tilt %d..%d",
             self.device,

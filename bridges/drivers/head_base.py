@@ -204,9 +204,12 @@ class PollingHeadDriver(HeadDriverBase):
         one-line reason when the device is not usable)."""
         try:
             self._measure(*await self.query_state())
-        except (NoReply, TimeoutError, LinkLost, QueryFailed) as e:
-            what = "no position reply" if isinstance(e, NoReply | TimeoutError) else str(e)
-            raise ConnectionError(f"{self.device}: {what} within {self.timeout_s:g} s") from None
+        except (NoReply, TimeoutError):
+            raise ConnectionError(
+                f"{self.device}: no position reply within {self.timeout_s:g} s"
+            ) from None
+        except (LinkLost, QueryFailed) as e:
+            raise ConnectionError(f"{self.device}: {e}") from None
         self.ctx.log.info("%s answers", self.device)
 
     async def on_close(self) -> None:
