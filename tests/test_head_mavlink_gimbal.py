@@ -24,8 +24,6 @@ from bridges.drivers.mavlink_gimbal import (
 )
 from bridges.emulators.mavlink_gimbal import MavlinkGimbalEmulator
 
-from damn.pantilt import HeadDriver
-
 from .heads import Rig, driver_context, until
 
 common = pytest.importorskip("pymavlink.dialects.v20.common")
@@ -142,10 +140,6 @@ def test_driver_parameters_are_checked(kwargs: dict[str, Any]) -> None:
     args: dict[str, Any] = {"link": "udp:127.0.0.1:14550"} | kwargs
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         MavlinkGimbalDriver(**args)
-
-
-def test_driver_is_a_head_driver() -> None:
-    assert isinstance(MavlinkGimbalDriver(link="udp:127.0.0.1:14550"), HeadDriver)
 
 
 # --------------------------------------------------------------------------- rigs
@@ -285,20 +279,6 @@ async def test_nan_attitude_is_counted_not_published(rig: Rig) -> None:
 
 @pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
-async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
-    emu, d = rig.emu, rig.driver
-    await rig.state_where(lambda s: s.fault == "", "a good state")
-    emu.mute = True
-    await rig.state_where(lambda s: s.fault.startswith("no valid attitude for"), "the fault")
-    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
-    assert d.info()["fault"] != ""
-    assert emu.setpoints == []  # silence never makes it stream
-    emu.mute = False
-    await rig.state_where(lambda s: s.fault == "", "recovery")
-
-
-@pytest.mark.integration  # UDP to the emulator on loopback: network
-@pytest.mark.timeout(30)
 async def test_device_failure_flags_are_reported(rig: Rig) -> None:
     rig.emu.failure_flags = 32 | 2  # motor error, and at the pitch limit (not a fault)
     s = await rig.state_where(lambda s: s.fault != "", "the failure")
@@ -349,7 +329,7 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
 
 @pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
-async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> None:
+async def test_close_goes_neutral_when_asked(emulator: MavlinkGimbalEmulator) -> None:
     d = make_driver(emulator, on_close="neutral")
     await d.open(driver_context("test.gimbal"))
     d.send(0.3, 0.0, 0)
@@ -358,13 +338,4 @@ async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> No
     assert emulator.setpoints[-1].flags == FLAG_NEUTRAL
     assert emulator.primary == (0, 0)
     await until(lambda: emulator.attitude == (0.0, 0.0), "neutral")
-
-    # handed over: a replacement with the same ids drives; this one neither parks nor releases
-    handed_over = False
-    d = make_driver(emulator, on_close="neutral")
-    await d.open(driver_context("test.gimbal", handed_over=lambda: handed_over))
-    n = len(emulator.setpoints)
-    handed_over = True
-    await d.close()
-    assert emulator.primary == (255, 191)
-    assert all(x.flags != FLAG_NEUTRAL for x in emulator.setpoints[n:])
+    # handed over, close neither parks nor releases: test_head_contract

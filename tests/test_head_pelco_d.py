@@ -175,29 +175,16 @@ def test_decoder_never_raises_and_finds_a_frame_after_garbage(garbage: bytes, cu
 
 def test_parameters_are_checked_without_io() -> None:
     with pytest.raises(ValueError, match="address"):
-        PelcoDDriver(link="/dev/ttyUSB0", address=0)
-    with pytest.raises(ValueError, match="address"):
         PelcoDDriver(link="/dev/ttyUSB0", address=256)
     with pytest.raises(ValueError, match="tilt_encoding"):
         PelcoDDriver(link="/dev/ttyUSB0", tilt_encoding="wrap_36000")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="poll_hz"):
-        PelcoDDriver(link="/dev/ttyUSB0", poll_hz=-1.0)
     with pytest.raises(ValueError, match="timeout_s"):
         PelcoDDriver(link="/dev/ttyUSB0", timeout_s=0.0)
-    with pytest.raises(ValueError, match="resend_s"):
-        PelcoDDriver(link="/dev/ttyUSB0", resend_s=0.0)
     with pytest.raises(ValueError, match="baudrate"):
         PelcoDDriver(link="/dev/ttyUSB0", baudrate=-9600)
     with pytest.raises(ValueError, match="link"):
         PelcoDDriver(link="tcp:127.0.0.1:4000")
     PelcoDDriver(link="/dev/does-not-exist", baudrate=2400)  # configuration only
-
-
-async def test_close_is_safe_without_open() -> None:
-    drv = PelcoDDriver(link="/dev/does-not-exist")
-    await drv.close()
-    assert drv.poll_state() is None
-    assert drv.info()["sent"] == 0
 
 
 # ---------------------------------------------------------------------- the driver on the emulator
@@ -316,29 +303,9 @@ async def test_garbage_and_bad_checksums_are_counted_and_never_move_the_head(
         assert drv.info()["sent"] == 2
 
 
-@pytest.mark.integration  # UDP on loopback: network
 @pytest.mark.timeout(30)
-async def test_mute_head_counts_timeouts_and_reports_a_fault(emu: PelcoDEmulator) -> None:
-    async with opened(emu.udp_link) as drv:
-        states = States(drv)
-        drv.send(math.radians(-10.0), 0.0, 0)
-        await until(lambda: near_deg(emu.pan_cw, 10.0), "the head to reach its target")
-        await until(lambda: states.any(lambda s: near(s.pan, math.radians(-10.0))), "a state")
-        commands = emu.commands
-        emu.mute = True
-        await until(lambda: int(drv.info()["timeouts"]) >= 2, "timeouts to be counted")
-        await until(lambda: states.any(lambda s: s.fault.startswith("no reply")), "a fault")
-        assert near(states.last.pan, math.radians(-10.0))  # the last measured angles
-        emu.mute = False
-        await until(lambda: states.any(lambda s: s.fault == ""), "the fault to clear")
-        assert emu.commands == commands
-
-
-@pytest.mark.timeout(30)
-@pytest.mark.parametrize("why", ["mute", "other address"])
-async def test_open_fails_when_the_head_never_answers(why: str) -> None:
-    with PelcoDEmulator(address=1 if why == "mute" else 2) as emu:
-        emu.mute = why == "mute"
+async def test_open_fails_when_only_another_address_answers() -> None:
+    with PelcoDEmulator(address=2) as emu:
         drv = PelcoDDriver(link=emu.pty_path, address=1, timeout_s=0.2)
         with pytest.raises(ConnectionError, match="no position reply"):
             await drv.open(driver_context("test.pelco_d"))

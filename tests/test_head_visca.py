@@ -27,8 +27,6 @@ from bridges.drivers.visca import (
 )
 from bridges.emulators.visca import ViscaEmulator
 
-from damn.pantilt import HeadDriver
-
 from .heads import Rig, driver_context, until
 
 H = bytes.fromhex
@@ -185,10 +183,6 @@ def test_driver_parameters_are_checked(kwargs: dict[str, Any]) -> None:
         ViscaDriver(**args)
 
 
-def test_driver_is_a_head_driver() -> None:
-    assert isinstance(ViscaDriver(link="udp:127.0.0.1:52381"), HeadDriver)
-
-
 # --------------------------------------------------------------------------- rigs
 
 
@@ -305,21 +299,6 @@ async def test_wrong_length_replies_are_counted_not_published(rig: Rig) -> None:
 
 
 @pytest.mark.timeout(30)
-async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
-    d, emu = rig.driver, rig.emu
-    d.send(0.1, 0.0, 0)
-    await rig.state_where(lambda s: abs(s.pan - 0.1) < 0.005, "the target")
-    emu.mute = True
-    s = await rig.state_where(lambda s: s.fault.startswith("no valid reply for"), "the fault")
-    assert abs(s.pan - 0.1) < 0.005  # the last measured angle, held
-    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
-    assert d.info()["fault"] != ""
-    assert len(emu.commands) == 1  # the target was acknowledged: never written again
-    emu.mute = False
-    await rig.state_where(lambda s: s.fault == "", "recovery")
-
-
-@pytest.mark.timeout(30)
 async def test_device_error_replies_are_counted_and_reported(rig: Rig) -> None:
     d, emu = rig.driver, rig.emu
     emu.error_on, emu.error_code = "command", 0x41
@@ -341,19 +320,6 @@ async def test_device_error_replies_are_counted_and_reported(rig: Rig) -> None:
     assert int(d.info()["errors"]) > errors
     emu.error_code = None
     await rig.state_where(lambda s: s.fault == "", "recovery")
-
-
-@pytest.mark.timeout(30)
-async def test_open_fails_with_connection_error_when_the_device_never_answers(
-    emulator: ViscaEmulator,
-) -> None:
-    emulator.mute = True
-    d = ViscaDriver(link=emulator.link, timeout_s=0.3)
-    with pytest.raises(ConnectionError, match="VISCA head"):
-        await d.open(driver_context("test.visca"))
-    await d.close()  # safe after a failed open
-    assert emulator.commands == []
-    await ViscaDriver(link=emulator.link).close()  # and without one
 
 
 @pytest.mark.integration  # UDP on loopback: network
