@@ -67,7 +67,7 @@ import math
 import struct
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import (
@@ -296,11 +296,36 @@ def counts_to_angle(counts: int, counts_per_deg: float, sign: int) -> float:
 # --------------------------------------------------------------------------- transports
 
 
+class Replies(Protocol):
+    """What a channel needs of its driver: the reply timing, and where replies go
+    (decoded and accounted for, matched to the request in flight)."""
+
+    address: int
+    reply_timeout_s: float
+    retries: int
+
+    def decoded(self, raw: bytes) -> Reply | None:
+        """Decode and account for one reply frame; None when malformed or not for us."""
+        ...
+
+    def answers(self, r: Reply, inquiry: bool) -> bool:
+        """Whether ``r`` answers the request in flight."""
+        ...
+
+    def control_reply(self, counted: bool) -> None:
+        """A valid VISCA-over-IP control reply came (``counted``: in ``replies``)."""
+        ...
+
+    def count(self, malformed: int = 0, stale: int = 0) -> None:
+        """Count malformed input and stale replies (for another sequence number)."""
+        ...
+
+
 class _Channel:
     """One request at a time: write a frame, return the matching reply or None."""
 
-    def __init__(self, driver: ViscaDriver) -> None:
-        self.d = driver
+    def __init__(self, replies: Replies) -> None:
+        self.d = replies
 
     async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
         raise NotImplementedError
@@ -314,8 +339,8 @@ class _Channel:
 
 
 class _StreamChannel(_Channel):
-    def __init__(self, driver: ViscaDriver, link: ByteLink) -> None:
-        super().__init__(driver)
+    def __init__(self, replies: Replies, link: ByteLink) -> None:
+        super().__init__(replies)
         self.link = link
         self.framer = Framer()
         self.pending: list[bytes] = []
@@ -329,7 +354,7 @@ class _StreamChannel(_Channel):
             return None
         before = self.framer.garbage
         frames = self.framer.feed(data)
-        self.d.malformed += self.framer.garbage - before
+        self.d.count(malformed=self.framer.garbage - before)
         return frames
 
     async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
@@ -341,8 +366,8 @@ class _StreamChannel(_Channel):
                 break
             it = iter(frames)
             for raw in it:
-                r = self.d._decoded(raw)
-                if r is not None and self.d._answers(r, inquiry):
+                r = self.d.decoded(raw)
+                if r is not None and self.d.answers(r, inquiry):
                     self.pending.extend(it)  # keep what came after for the next read
                     return r
         return None
@@ -352,8 +377,8 @@ class _StreamChannel(_Channel):
 
 
 class _IpChannel(_Channel):
-    def __init__(self, driver: ViscaDriver, dg: DatagramLink) -> None:
-        super().__init__(driver)
+    def __init__(self, replies: Replies, dg: DatagramLink) -> None:
+        super().__init__(replies)
         self.dg = dg
         self.seq = 1
         self.need_reset = False
@@ -363,23 +388,22 @@ class _IpChannel(_Channel):
         acknowledged); None, counted, when malformed."""
         parsed = decode_ip(data)
         if parsed is None or parsed[0] not in (PT_REPLY, PT_CONTROL_REPLY):
-            self.d.malformed += 1
+            self.d.count(malformed=1)
             return None
         ptype, seq, payload = parsed
         if ptype == PT_REPLY:
-            r = self.d._decoded(payload)
+            r = self.d.decoded(payload)
             return None if r is None else (ptype, seq, r)
         if payload == CONTROL_RESET:
-            self.d._alive()
+            self.d.control_reply(counted=False)
             return ptype, seq, None
         if payload in (CONTROL_ERR_SEQUENCE, CONTROL_ERR_MESSAGE):
-            self.d._alive()
-            self.d.replies += 1
+            self.d.control_reply(counted=True)
             if payload == CONTROL_ERR_SEQUENCE:
                 self.need_reset = True
             code = int.from_bytes(payload, "big")
             return ptype, seq, Reply("error", self.d.address, code=code)
-        self.d.malformed += 1
+        self.d.count(malformed=1)
         return None
 
     async def _exchange(
@@ -404,9 +428,9 @@ class _IpChannel(_Channel):
                     continue
                 if rseq != seq:
                     if r.kind != "done":
-                        self.d.stale += 1
+                        self.d.count(stale=1)
                     continue
-                if self.d._answers(r, inquiry):
+                if self.d.answers(r, inquiry):
                     return r
         return None
 
@@ -620,7 +644,15 @@ class ViscaDriver(HeadDriverBase):
     def _alive(self) -> None:
         self._last_ok = time.monotonic()
 
-    def _decoded(self, raw: bytes) -> Reply | None:
+    def control_reply(self, counted: bool) -> None:
+        self._alive()
+        self.replies += int(counted)
+
+    def count(self, malformed: int = 0, stale: int = 0) -> None:
+        self.malformed += malformed
+        self.stale += stale
+
+    def decoded(self, raw: bytes) -> Reply | None:
         """Decode and account for one reply frame; None when malformed or not for us."""
         r = decode_reply(raw)
         if r is None:
@@ -634,7 +666,7 @@ class ViscaDriver(HeadDriverBase):
             self.completions += 1
         return r
 
-    def _answers(self, r: Reply, inquiry: bool) -> bool:
+    def answers(self, r: Reply, inquiry: bool) -> bool:
         """Whether ``r`` answers the request in flight (side effects for the others)."""
         if inquiry:
             if r.kind == "position":
