@@ -9,13 +9,13 @@ from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
-from bridges.drivers.visca import (
+from bridges.drivers.visca import ViscaDriver
+from bridges.drivers.visca_codec import (
     EVI_D70_PAN_COUNTS_PER_DEG,
     EVI_D70_TILT_COUNTS_PER_DEG,
     SEQUENCE_RESET,
     Framer,
     Reply,
-    ViscaDriver,
     angle_to_counts,
     counts_to_angle,
     decode_ip,
