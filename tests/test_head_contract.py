@@ -54,7 +54,7 @@ class Pair:
     written: Callable[[Any], list[Hashable]]
     """The position commands the emulator got, in order."""
     closed: Callable[[Any], bool]
-    """Whether the emulator saw the close's stop (halt, stop, home, release)."""
+    """Whether the emulator ever saw a close's stop (halt, stop, home, release)."""
     silence: str
     """How the fault starts when the device is silent."""
     open_error: str
@@ -77,7 +77,7 @@ def _flir(kind: str) -> Pair:
             **({"link": emu.pty_path if kind == "pty" else emu.tcp_link, "timeout_s": 0.5} | kw)
         ),
         written=lambda emu: list(emu.commands),
-        closed=lambda emu: emu.received[-1:] == ["H"],
+        closed=lambda emu: "H" in emu.received,
         silence="no reply for",
         open_error="no reply to ED",
         bad=({"pan_sign": 2}, {"poll_hz": 0.0}, {"timeout_s": -1.0}, {"link": "udp:h:1"}),
@@ -101,7 +101,7 @@ def _pelco(kind: str) -> Pair:
             )
         ),
         written=lambda emu: list(emu.commands),
-        closed=lambda emu: emu.frames[-1:] == [STOP],
+        closed=lambda emu: STOP in emu.frames,
         silence="no reply for",
         open_error="no position reply",
         bad=({"address": 0}, {"poll_hz": -1.0}, {"resend_s": 0.0}, {"link": "tcp:h:1"}),
@@ -140,7 +140,7 @@ MAVLINK = Pair(
     ),
     written=lambda emu: [(round(x.pitch, 6), round(x.yaw, 6)) for x in emu.setpoints],
     closed=lambda emu: (  # control released, after a NEUTRAL setpoint
-        emu.primary == (0, 0) or (emu.setpoints[-1:] and emu.setpoints[-1].flags == FLAG_NEUTRAL)
+        emu.primary == (0, 0) or any(x.flags == FLAG_NEUTRAL for x in emu.setpoints)
     ),
     silence="no valid attitude for",
     open_error="no gimbal manager heartbeat",
@@ -289,15 +289,17 @@ async def test_silence_is_a_fault_with_the_last_angles_held_then_clears(
 
 @pytest.mark.timeout(30)
 async def test_close_stops_the_head_unless_handed_over(pair: Pair, emu: Any) -> None:
-    pan, tilt = TARGETS[0]
-    for handed_over in (True, False):
+    for handed_over, (pan, tilt) in zip((True, False), TARGETS, strict=True):
         drv = pair.driver(emu, **pair.close_params)
         await drv.open(driver_context("test.contract", handed_over=lambda h=handed_over: h))
+        rig = Rig(emu, drv)
+        await rig.state_where(lambda s: True, "a first state")
+        # this open went through after the handed-over close: that close sent nothing
+        assert not pair.closed(emu)
         drv.send(pan, tilt, 0)
-        states = Rig(emu, drv)
-        await states.state_where(lambda s: near(s.pan, pan), "the target")
+        await rig.state_where(lambda s, p=pan: near(s.pan, p), "the target")
         await drv.close()
-        assert bool(pair.closed(emu)) is not handed_over
+    await until(lambda: pair.closed(emu), "the stop of the last close")
 
 
 @pytest.mark.timeout(30)
