@@ -6,7 +6,7 @@ Run::
     python -m bridges.emulators.visca --udp-port 52381   # prints host:port
 
 What it does (Sony VISCA documentation, as summarised in
-``bridges/drivers/visca.py``):
+``bridges/drivers/visca_codec.py``):
 
 - ``8x 01 06 02 VV WW 0Y0Y0Y0Y 0Z0Z0Z0Z FF`` (absolute pan-tilt): records the
   target in :attr:`ViscaEmulator.commands`, answers ACK ``y0 41 FF``, moves
