@@ -24,9 +24,7 @@ from bridges.drivers.mavlink_gimbal import (
 )
 from bridges.emulators.mavlink_gimbal import MavlinkGimbalEmulator
 
-from damn.pantilt import HeadDriver
-
-from .heads import Rig, fake_bridge, until
+from .heads import Rig, driver_context, until
 
 common = pytest.importorskip("pymavlink.dialects.v20.common")
 
@@ -144,10 +142,6 @@ def test_driver_parameters_are_checked(kwargs: dict[str, Any]) -> None:
         MavlinkGimbalDriver(**args)
 
 
-def test_driver_is_a_head_driver() -> None:
-    assert isinstance(MavlinkGimbalDriver(link="udp:127.0.0.1:14550"), HeadDriver)
-
-
 # --------------------------------------------------------------------------- rigs
 
 
@@ -165,7 +159,7 @@ def make_driver(emu: MavlinkGimbalEmulator, **kw: Any) -> MavlinkGimbalDriver:
 @pytest.fixture
 async def rig(emulator: MavlinkGimbalEmulator) -> AsyncIterator[Rig]:
     driver = make_driver(emulator)
-    await driver.open(fake_bridge("test.gimbal"))
+    await driver.open(driver_context("test.gimbal"))
     try:
         yield Rig(emulator, driver)
     finally:
@@ -224,7 +218,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
     await rig.state_where(lambda s: abs(s.pan - 0.2) < 1e-3, "our target")
     other = make_driver(emu, source_component=192, require_control=False)
     # another client takes primary control: what we stream is then ignored
-    await other.open(fake_bridge("test.gimbal"))
+    await other.open(driver_context("test.gimbal"))
     try:
         assert other.info()["in_control"] == 1
         await until(lambda: emu.primary == (255, 192), "control moved to 255/192")
@@ -285,20 +279,6 @@ async def test_nan_attitude_is_counted_not_published(rig: Rig) -> None:
 
 @pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
-async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
-    emu, d = rig.emu, rig.driver
-    await rig.state_where(lambda s: s.fault == "", "a good state")
-    emu.mute = True
-    await rig.state_where(lambda s: s.fault.startswith("no valid attitude for"), "the fault")
-    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
-    assert d.info()["fault"] != ""
-    assert emu.setpoints == []  # silence never makes it stream
-    emu.mute = False
-    await rig.state_where(lambda s: s.fault == "", "recovery")
-
-
-@pytest.mark.integration  # UDP to the emulator on loopback: network
-@pytest.mark.timeout(30)
 async def test_device_failure_flags_are_reported(rig: Rig) -> None:
     rig.emu.failure_flags = 32 | 2  # motor error, and at the pitch limit (not a fault)
     s = await rig.state_where(lambda s: s.fault != "", "the failure")
@@ -313,7 +293,7 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
     emulator.mute = True
     d = make_driver(emulator, timeout_s=0.3)
     with pytest.raises(ConnectionError, match="no gimbal manager heartbeat"):
-        await d.open(fake_bridge("test.gimbal"))
+        await d.open(driver_context("test.gimbal"))
     await d.close()  # safe after a failed open
     await make_driver(emulator).close()  # and without one
     assert emulator.setpoints == []
@@ -322,7 +302,7 @@ async def test_open_fails_without_a_manager_heartbeat(emulator: MavlinkGimbalEmu
         s.bind(("127.0.0.1", 0))
         d = MavlinkGimbalDriver(link=f"udp:127.0.0.1:{s.getsockname()[1]}", timeout_s=0.3)
         with pytest.raises(ConnectionError):
-            await d.open(fake_bridge("test.gimbal"))
+            await d.open(driver_context("test.gimbal"))
         await d.close()
 
 
@@ -332,11 +312,11 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
     emulator.deny_control = True
     d = make_driver(emulator)
     with pytest.raises(ConnectionError, match="denied"):
-        await d.open(fake_bridge("test.gimbal"))
+        await d.open(driver_context("test.gimbal"))
     assert d.info()["errors"] == 1
     await d.close()
     d = make_driver(emulator, require_control=False)
-    await d.open(fake_bridge("test.gimbal"))
+    await d.open(driver_context("test.gimbal"))
     try:
         assert d.info()["in_control"] == 0
         assert d.info()["errors"] == 1
@@ -349,22 +329,13 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
 
 @pytest.mark.integration  # UDP to the emulator on loopback: network
 @pytest.mark.timeout(30)
-async def test_close_neutral_and_handover(emulator: MavlinkGimbalEmulator) -> None:
+async def test_close_goes_neutral_when_asked(emulator: MavlinkGimbalEmulator) -> None:
     d = make_driver(emulator, on_close="neutral")
-    await d.open(fake_bridge("test.gimbal"))
+    await d.open(driver_context("test.gimbal"))
     d.send(0.3, 0.0, 0)
     await until(lambda: emulator.attitude[1] < -0.29, "the target")
     await d.close()
     assert emulator.setpoints[-1].flags == FLAG_NEUTRAL
     assert emulator.primary == (0, 0)
     await until(lambda: emulator.attitude == (0.0, 0.0), "neutral")
-
-    # handed over: a replacement with the same ids drives; this one neither parks nor releases
-    bridge = fake_bridge("test.gimbal", handed_over=False)
-    d = make_driver(emulator, on_close="neutral")
-    await d.open(bridge)
-    n = len(emulator.setpoints)
-    bridge.handed_over = True
-    await d.close()
-    assert emulator.primary == (255, 191)
-    assert all(x.flags != FLAG_NEUTRAL for x in emulator.setpoints[n:])
+    # handed over, close neither parks nor releases: test_head_contract

@@ -9,13 +9,13 @@ from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
-from bridges.drivers.visca import (
+from bridges.drivers.visca import ViscaDriver
+from bridges.drivers.visca_codec import (
     EVI_D70_PAN_COUNTS_PER_DEG,
     EVI_D70_TILT_COUNTS_PER_DEG,
     SEQUENCE_RESET,
     Framer,
     Reply,
-    ViscaDriver,
     angle_to_counts,
     counts_to_angle,
     decode_ip,
@@ -27,9 +27,7 @@ from bridges.drivers.visca import (
 )
 from bridges.emulators.visca import ViscaEmulator
 
-from damn.pantilt import HeadDriver
-
-from .heads import Rig, fake_bridge, until
+from .heads import Rig, driver_context, until
 
 H = bytes.fromhex
 
@@ -185,10 +183,6 @@ def test_driver_parameters_are_checked(kwargs: dict[str, Any]) -> None:
         ViscaDriver(**args)
 
 
-def test_driver_is_a_head_driver() -> None:
-    assert isinstance(ViscaDriver(link="udp:127.0.0.1:52381"), HeadDriver)
-
-
 # --------------------------------------------------------------------------- rigs
 
 
@@ -203,7 +197,7 @@ async def rig(emulator: ViscaEmulator) -> AsyncIterator[Rig]:
     driver = ViscaDriver(
         link=emulator.link, rate_hz=50.0, reply_timeout_s=0.3, fault_after_s=1.0, timeout_s=2.0
     )
-    await driver.open(fake_bridge("test.visca"))
+    await driver.open(driver_context("test.visca"))
     try:
         yield Rig(emulator, driver)
     finally:
@@ -305,21 +299,6 @@ async def test_wrong_length_replies_are_counted_not_published(rig: Rig) -> None:
 
 
 @pytest.mark.timeout(30)
-async def test_mute_device_times_out_and_reports_a_fault(rig: Rig) -> None:
-    d, emu = rig.driver, rig.emu
-    d.send(0.1, 0.0, 0)
-    await rig.state_where(lambda s: abs(s.pan - 0.1) < 0.005, "the target")
-    emu.mute = True
-    s = await rig.state_where(lambda s: s.fault.startswith("no valid reply for"), "the fault")
-    assert abs(s.pan - 0.1) < 0.005  # the last measured angle, held
-    await until(lambda: int(d.info()["timeouts"]) >= 2, "timeouts counted")
-    assert d.info()["fault"] != ""
-    assert len(emu.commands) == 1  # the target was acknowledged: never written again
-    emu.mute = False
-    await rig.state_where(lambda s: s.fault == "", "recovery")
-
-
-@pytest.mark.timeout(30)
 async def test_device_error_replies_are_counted_and_reported(rig: Rig) -> None:
     d, emu = rig.driver, rig.emu
     emu.error_on, emu.error_code = "command", 0x41
@@ -343,19 +322,6 @@ async def test_device_error_replies_are_counted_and_reported(rig: Rig) -> None:
     await rig.state_where(lambda s: s.fault == "", "recovery")
 
 
-@pytest.mark.timeout(30)
-async def test_open_fails_with_connection_error_when_the_device_never_answers(
-    emulator: ViscaEmulator,
-) -> None:
-    emulator.mute = True
-    d = ViscaDriver(link=emulator.link, timeout_s=0.3)
-    with pytest.raises(ConnectionError, match="VISCA head"):
-        await d.open(fake_bridge("test.visca"))
-    await d.close()  # safe after a failed open
-    assert emulator.commands == []
-    await ViscaDriver(link=emulator.link).close()  # and without one
-
-
 @pytest.mark.integration  # UDP on loopback: network
 @pytest.mark.timeout(30)
 async def test_open_fails_on_a_silent_udp_port_and_a_missing_serial_device() -> None:
@@ -364,24 +330,24 @@ async def test_open_fails_on_a_silent_udp_port_and_a_missing_serial_device() -> 
         port = s.getsockname()[1]
         d = ViscaDriver(link=f"udp:127.0.0.1:{port}", timeout_s=0.3)
         with pytest.raises(ConnectionError, match="sequence reset"):
-            await d.open(fake_bridge("test.visca"))
+            await d.open(driver_context("test.visca"))
         await d.close()
     d = ViscaDriver(link="/dev/nonexistent-visca-tty", timeout_s=0.3)
     with pytest.raises(ConnectionError):
-        await d.open(fake_bridge("test.visca"))
+        await d.open(driver_context("test.visca"))
     await d.close()
 
 
 @pytest.mark.timeout(30)
 async def test_close_holds_by_default_and_homes_when_asked(emulator: ViscaEmulator) -> None:
     d = ViscaDriver(link=emulator.link, rate_hz=50.0)
-    await d.open(fake_bridge("test.visca"))
+    await d.open(driver_context("test.visca"))
     d.send(0.1, 0.05, 0)
     await until(lambda: emulator.position != (0, 0) and len(emulator.commands) == 1, "move")
     await d.close()
     assert emulator.homes == 0
     d = ViscaDriver(link=emulator.link, rate_hz=50.0, on_close="home")
-    await d.open(fake_bridge("test.visca"))
+    await d.open(driver_context("test.visca"))
     await d.close()
     assert emulator.homes == 1
     await until(lambda: emulator.position == (0, 0), "home")

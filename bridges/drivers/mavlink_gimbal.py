@@ -65,7 +65,7 @@ import time
 from typing import Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import Datagram, Link, open_datagram, parse_link
+from bridges.drivers.links import DatagramLink, Link, open_datagram, parse_link
 
 log = logging.getLogger("damn.bridge.mavlink_gimbal")
 
@@ -249,7 +249,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self.on_close = on_close
 
         super().__init__()
-        self._dg: Datagram | None = None
+        self._dg: DatagramLink | None = None
         self._dialect: Any = None
         self._tx: Any = None
         self._rx: Any = None
@@ -259,7 +259,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self._in_control = False
         self._last_att = 0.0  # monotonic time of the last valid attitude
         self._last_timeout = 0.0
-        self._measured: tuple[float, float] = (0.0, 0.0)
+        self._angles: tuple[float, float] = (0.0, 0.0)  # the last valid (pan, tilt), rad
         self._failure = ""
         self._control_fault = ""
         self.limits: dict[str, float] = {}
@@ -275,7 +275,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
 
     async def open(self, bridge: Any) -> None:
         """Find the manager, take primary control, start the task (``timeout_s`` bound)."""
-        self._bridge = bridge
+        self._bind(bridge)
         from pymavlink.dialects.v20 import common  # type: ignore[import-untyped, unused-ignore]
 
         self._dialect = common
@@ -288,7 +288,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         try:
             await self._handshake(deadline)
         except BaseException:
-            self._dg.close()
+            await self._dg.close()
             self._dg = None
             raise
         self._last_att = time.monotonic()
@@ -367,7 +367,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
                         float(self.gimbal_device_id),
                     )
                     self._in_control = False
-        self._dg.close()
+        await self._dg.close()
         self._dg = None
 
     def info(self) -> dict[str, int | str]:
@@ -457,7 +457,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
     async def _pump(self, timeout: float) -> bool:
         """Receive one datagram (or time out: False) and handle what it carries."""
         assert self._dg is not None
-        data = await self._dg.recv(max(0.0, timeout))
+        data = await self._dg.read(max(0.0, timeout))
         if data is None:
             return False
         try:
@@ -546,7 +546,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
         self._failure = f"device failure: {', '.join(failures)}" if failures else ""
         self._last_att = time.monotonic()
         pan, tilt, pan_rate, tilt_rate = head
-        self._measured = (pan, tilt)
+        self._angles = (pan, tilt)
         self._publish(pan, tilt, pan_rate, tilt_rate)
 
     def _publish(self, pan: float, tilt: float, pan_rate: float, tilt_rate: float) -> None:
@@ -572,7 +572,7 @@ class MavlinkGimbalDriver(HeadDriverBase):
                     self.timeouts += 1
                     self._last_timeout = now
                 if silent > self.fault_after_s:
-                    self._publish(*self._measured, 0.0, 0.0)
+                    self._publish(*self._angles, 0.0, 0.0)
             try:
                 await self._pump(max(0.0, min(next_sp, next_hb) - time.monotonic()))
             except OSError as e:

@@ -1,20 +1,6 @@
 """The VISCA driver: a Sony VISCA pan-tilt head, over a serial line or over IP (UDP 52381).
 
-VISCA frames (one camera, address ``x`` = 1..7; the camera replies from
-``y = x + 8``, so camera 1 answers with header byte ``0x90``)::
-
-    absolute pan-tilt  8x 01 06 02 VV WW 0Y 0Y 0Y 0Y 0Z 0Z 0Z 0Z FF
-    home               8x 01 06 04 FF
-    pan-tilt inquiry   8x 09 06 12 FF  ->  y0 50 0p 0p 0p 0p 0t 0t 0t 0t FF
-    ACK                y0 4z FF        (z: the socket the command runs in)
-    completion         y0 5z FF
-    error              y0 6z ee FF     (ee: 01 message length, 02 syntax,
-                                        03 buffer full, 04 cancelled,
-                                        05 no socket, 41 not executable)
-
-``VV`` is the pan speed (1..0x18), ``WW`` the tilt speed (1..0x17; 0x14 is the
-maximum on some models, hence the default), ``Y``/``Z`` the pan/tilt position
-as a signed 16-bit count, one nibble per byte, most significant first.
+The frames, replies and VISCA-over-IP header are in :mod:`bridges.drivers.visca_codec`.
 
 Links (:func:`bridges.drivers.links.parse_link`):
 
@@ -64,236 +50,87 @@ import asyncio
 import contextlib
 import logging
 import math
-import struct
 import time
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from bridges.drivers.head_base import HeadDriverBase
-from bridges.drivers.links import Datagram, Link, open_datagram, open_stream, parse_link
+from bridges.drivers.links import (
+    ByteLink,
+    DatagramLink,
+    Link,
+    open_datagram,
+    open_stream,
+    parse_link,
+)
+from bridges.drivers.visca_codec import (
+    CONTROL_ERR_MESSAGE,
+    CONTROL_ERR_SEQUENCE,
+    CONTROL_RESET,
+    EVI_D70_PAN_COUNTS_PER_DEG,
+    EVI_D70_TILT_COUNTS_PER_DEG,
+    PAN_SPEED_MAX,
+    PT_COMMAND,
+    PT_CONTROL_REPLY,
+    PT_INQUIRY,
+    PT_REPLY,
+    SEQUENCE_RESET,
+    TILT_SPEED_MAX,
+    Framer,
+    Reply,
+    angle_to_counts,
+    check_address,
+    counts_to_angle,
+    decode_ip,
+    decode_reply,
+    encode_absolute,
+    encode_home,
+    encode_inquiry,
+    encode_ip,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
 
 log = logging.getLogger("damn.bridge.visca")
 
-VISCA_IP_PORT = 52381
-TERMINATOR = 0xFF
-MAX_FRAME = 16
-"""Longest VISCA message (bytes, terminator included); longer runs are garbage."""
-
-PAN_SPEED_MAX = 0x18
-TILT_SPEED_MAX = 0x17
-
-# VISCA over IP payload types
-PT_COMMAND = 0x0100
-PT_INQUIRY = 0x0110
-PT_REPLY = 0x0111
-PT_CONTROL = 0x0200
-PT_CONTROL_REPLY = 0x0201
-IP_HEADER = struct.Struct(">HHI")
-CONTROL_RESET = b"\x01"
-CONTROL_ERR_SEQUENCE = b"\x0f\x01"
-CONTROL_ERR_MESSAGE = b"\x0f\x02"
-
-ERRORS: dict[int, str] = {
-    0x01: "message length",
-    0x02: "syntax",
-    0x03: "buffer full",
-    0x04: "cancelled",
-    0x05: "no socket",
-    0x41: "not executable",
-    0x0F01: "sequence number",  # VISCA over IP control replies 0F 01 / 0F 02
-    0x0F02: "message",
-}
 RETRY_NEXT_CYCLE = frozenset({0x03, 0x05})
 """Errors after which the same target is written again on the next cycle."""
 ERROR_RETRY_S = 1.0
 """After any other error reply, the same target is written again no sooner than this."""
 
-EVI_D70_PAN_COUNTS_PER_DEG = 0x08DB / 170.0
-EVI_D70_TILT_COUNTS_PER_DEG = 0x04B0 / 90.0
-
-ReplyKind = Literal["ack", "done", "error", "position", "other"]
-
-
-# --------------------------------------------------------------------------- codec
-
-
-def _check_address(address: int) -> None:
-    if not 1 <= address <= 7:
-        raise ValueError(f"address must be in 1..7, got {address!r}")
-
-
-def _nibbles(value: int) -> bytes:
-    u = value & 0xFFFF
-    return bytes(((u >> 12) & 0xF, (u >> 8) & 0xF, (u >> 4) & 0xF, u & 0xF))
-
-
-def _from_nibbles(data: bytes) -> int | None:
-    if len(data) != 4 or any(b > 0x0F for b in data):
-        return None
-    u = (data[0] << 12) | (data[1] << 8) | (data[2] << 4) | data[3]
-    return u - 0x10000 if u & 0x8000 else u
-
-
-def encode_absolute(
-    address: int, pan: int, tilt: int, pan_speed: int = PAN_SPEED_MAX, tilt_speed: int = 0x14
-) -> bytes:
-    """``8x 01 06 02 VV WW 0Y0Y0Y0Y 0Z0Z0Z0Z FF``: go to (pan, tilt) counts (signed 16-bit)."""
-    _check_address(address)
-    if not 1 <= pan_speed <= PAN_SPEED_MAX:
-        raise ValueError(f"pan_speed must be in 1..0x18, got {pan_speed!r}")
-    if not 1 <= tilt_speed <= TILT_SPEED_MAX:
-        raise ValueError(f"tilt_speed must be in 1..0x17, got {tilt_speed!r}")
-    for name, v in (("pan", pan), ("tilt", tilt)):
-        if not -0x8000 <= v <= 0x7FFF:
-            raise ValueError(f"{name} must be a signed 16-bit count, got {v!r}")
-    return (
-        bytes((0x80 | address, 0x01, 0x06, 0x02, pan_speed, tilt_speed))
-        + _nibbles(pan)
-        + _nibbles(tilt)
-        + bytes((TERMINATOR,))
-    )
-
-
-def encode_home(address: int) -> bytes:
-    """``8x 01 06 04 FF``: pan-tilt home (0, 0)."""
-    _check_address(address)
-    return bytes((0x80 | address, 0x01, 0x06, 0x04, TERMINATOR))
-
-
-def encode_inquiry(address: int) -> bytes:
-    """``8x 09 06 12 FF``: pan-tilt position inquiry."""
-    _check_address(address)
-    return bytes((0x80 | address, 0x09, 0x06, 0x12, TERMINATOR))
-
-
-@dataclass(frozen=True, slots=True)
-class Reply:
-    """A decoded VISCA reply: ``kind``, the socket, the error code, the position (counts)."""
-
-    kind: ReplyKind
-    address: int
-    socket: int = 0
-    code: int = 0
-    pan: int = 0
-    tilt: int = 0
-
-    @property
-    def error(self) -> str:
-        """The error's name ("syntax", ...), or ``code 0x..`` for an unknown code."""
-        return ERRORS.get(self.code, f"code 0x{self.code:02x}")
-
-
-def is_reply_header(byte: int) -> bool:
-    """``y0`` with y = 9..F: a reply from camera 1..7."""
-    return byte >= 0x90 and byte & 0x0F == 0
-
-
-def decode_reply(frame: bytes) -> Reply | None:
-    """Decode one reply frame (header to ``FF``); None when malformed or wrong-length.
-
-    Only pan-tilt position inquiry replies are understood as data: any other
-    ``y0 50 ...`` longer than a completion is a wrong-length reply (None).
-    """
-    n = len(frame)
-    if n < 3 or frame[-1] != TERMINATOR or not is_reply_header(frame[0]):
-        return None
-    if any(b == TERMINATOR for b in frame[1:-1]):
-        return None
-    address = (frame[0] >> 4) - 8
-    kind_nibble, socket = frame[1] >> 4, frame[1] & 0x0F
-    if kind_nibble == 0x4 and n == 3:
-        return Reply("ack", address, socket)
-    if kind_nibble == 0x5:
-        if n == 3:
-            return Reply("done", address, socket)
-        if n == 11 and socket == 0:
-            pan, tilt = _from_nibbles(frame[2:6]), _from_nibbles(frame[6:10])
-            if pan is None or tilt is None:
-                return None
-            return Reply("position", address, 0, pan=pan, tilt=tilt)
-        return None
-    if kind_nibble == 0x6 and n == 4:
-        return Reply("error", address, socket, code=frame[2])
-    if kind_nibble in (0x3, 0x0) and n <= 4:
-        return Reply("other", address, socket)  # network change, address set, IF_Clear
-    return None
-
-
-class Framer:
-    """Splits a byte stream into frames ending with ``0xFF``, resynchronising on garbage.
-
-    Every returned frame starts with a reply header byte. Bytes before the last
-    header byte of a frame, frames with no header and runs longer than
-    :data:`MAX_FRAME` without a terminator are dropped and counted in ``garbage``.
-    """
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.garbage = 0
-
-    def feed(self, data: bytes) -> list[bytes]:
-        self._buf += data
-        out: list[bytes] = []
-        while True:
-            end = self._buf.find(TERMINATOR)
-            if end < 0:
-                if len(self._buf) > MAX_FRAME:
-                    self.garbage += 1
-                    self._buf.clear()
-                return out
-            raw = bytes(self._buf[: end + 1])
-            del self._buf[: end + 1]
-            start = max((i for i, b in enumerate(raw[:-1]) if is_reply_header(b)), default=-1)
-            if start < 0:
-                self.garbage += 1
-                continue
-            if start > 0:
-                self.garbage += 1
-            out.append(raw[start:])
-
-
-def encode_ip(payload_type: int, seq: int, payload: bytes) -> bytes:
-    """A VISCA-over-IP datagram: the 8-byte header, then the payload."""
-    return IP_HEADER.pack(payload_type, len(payload), seq & 0xFFFFFFFF) + payload
-
-
-def decode_ip(datagram: bytes) -> tuple[int, int, bytes] | None:
-    """``(payload_type, seq, payload)``, or None when the header does not match the length."""
-    if len(datagram) < IP_HEADER.size:
-        return None
-    ptype, length, seq = IP_HEADER.unpack_from(datagram)
-    payload = datagram[IP_HEADER.size :]
-    if length != len(payload) or length == 0:
-        return None
-    return ptype, seq, payload
-
-
-SEQUENCE_RESET = encode_ip(PT_CONTROL, 1, CONTROL_RESET)
-"""``02 00 00 01 00 00 00 01 01``: reset the camera's sequence counter."""
-
-
-def angle_to_counts(angle: float, counts_per_deg: float, sign: int) -> int:
-    """Our angle (rad) -> device counts, clamped to signed 16 bits."""
-    c = round(sign * math.degrees(angle) * counts_per_deg)
-    return max(-0x8000, min(0x7FFF, c))
-
-
-def counts_to_angle(counts: int, counts_per_deg: float, sign: int) -> float:
-    """Device counts -> our angle (rad)."""
-    return sign * math.radians(counts / counts_per_deg) + 0.0  # no -0.0
-
-
 # --------------------------------------------------------------------------- transports
+
+
+class Replies(Protocol):
+    """What a channel needs of its driver: the reply timing, and where replies go
+    (decoded and accounted for, matched to the request in flight)."""
+
+    address: int
+    reply_timeout_s: float
+    retries: int
+
+    def decoded(self, raw: bytes) -> Reply | None:
+        """Decode and account for one reply frame; None when malformed or not for us."""
+        ...
+
+    def answers(self, r: Reply, inquiry: bool) -> bool:
+        """Whether ``r`` answers the request in flight."""
+        ...
+
+    def control_reply(self, counted: bool) -> None:
+        """A valid VISCA-over-IP control reply came (``counted``: in ``replies``)."""
+        ...
+
+    def count(self, malformed: int = 0, stale: int = 0) -> None:
+        """Count malformed input and stale replies (for another sequence number)."""
+        ...
 
 
 class _Channel:
     """One request at a time: write a frame, return the matching reply or None."""
 
-    def __init__(self, driver: ViscaDriver) -> None:
-        self.d = driver
+    def __init__(self, replies: Replies) -> None:
+        self.d = replies
 
     async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
         raise NotImplementedError
@@ -307,12 +144,9 @@ class _Channel:
 
 
 class _StreamChannel(_Channel):
-    def __init__(
-        self, driver: ViscaDriver, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
-    ) -> None:
-        super().__init__(driver)
-        self.reader = reader
-        self.writer = writer
+    def __init__(self, replies: Replies, link: ByteLink) -> None:
+        super().__init__(replies)
+        self.link = link
         self.framer = Framer()
         self.pending: list[bytes] = []
 
@@ -320,19 +154,16 @@ class _StreamChannel(_Channel):
         if self.pending:
             frames, self.pending = self.pending, []
             return frames
-        try:
-            data = await asyncio.wait_for(self.reader.read(256), timeout)
-        except TimeoutError:
+        data = await self.link.read(timeout)  # LinkLost (a ConnectionError) at end of file
+        if data is None:
             return None
-        if not data:
-            raise ConnectionError("link closed by the device")
         before = self.framer.garbage
         frames = self.framer.feed(data)
-        self.d.malformed += self.framer.garbage - before
+        self.d.count(malformed=self.framer.garbage - before)
         return frames
 
     async def request(self, frame: bytes, *, inquiry: bool) -> Reply | None:
-        self.writer.write(frame)
+        await self.link.write(frame)
         deadline = time.monotonic() + self.d.reply_timeout_s
         while (remaining := deadline - time.monotonic()) > 0:
             frames = await self._frames(remaining)
@@ -340,21 +171,19 @@ class _StreamChannel(_Channel):
                 break
             it = iter(frames)
             for raw in it:
-                r = self.d._decoded(raw)
-                if r is not None and self.d._answers(r, inquiry):
+                r = self.d.decoded(raw)
+                if r is not None and self.d.answers(r, inquiry):
                     self.pending.extend(it)  # keep what came after for the next read
                     return r
         return None
 
     async def close(self) -> None:
-        self.writer.close()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.writer.wait_closed(), 1.0)
+        await self.link.close()
 
 
 class _IpChannel(_Channel):
-    def __init__(self, driver: ViscaDriver, dg: Datagram) -> None:
-        super().__init__(driver)
+    def __init__(self, replies: Replies, dg: DatagramLink) -> None:
+        super().__init__(replies)
         self.dg = dg
         self.seq = 1
         self.need_reset = False
@@ -364,23 +193,22 @@ class _IpChannel(_Channel):
         acknowledged); None, counted, when malformed."""
         parsed = decode_ip(data)
         if parsed is None or parsed[0] not in (PT_REPLY, PT_CONTROL_REPLY):
-            self.d.malformed += 1
+            self.d.count(malformed=1)
             return None
         ptype, seq, payload = parsed
         if ptype == PT_REPLY:
-            r = self.d._decoded(payload)
+            r = self.d.decoded(payload)
             return None if r is None else (ptype, seq, r)
         if payload == CONTROL_RESET:
-            self.d._alive()
+            self.d.control_reply(counted=False)
             return ptype, seq, None
         if payload in (CONTROL_ERR_SEQUENCE, CONTROL_ERR_MESSAGE):
-            self.d._alive()
-            self.d.replies += 1
+            self.d.control_reply(counted=True)
             if payload == CONTROL_ERR_SEQUENCE:
                 self.need_reset = True
             code = int.from_bytes(payload, "big")
             return ptype, seq, Reply("error", self.d.address, code=code)
-        self.d.malformed += 1
+        self.d.count(malformed=1)
         return None
 
     async def _exchange(
@@ -390,7 +218,7 @@ class _IpChannel(_Channel):
             self.dg.send(msg)
             deadline = time.monotonic() + self.d.reply_timeout_s
             while (remaining := deadline - time.monotonic()) > 0:
-                data = await self.dg.recv(remaining)
+                data = await self.dg.read(remaining)
                 if data is None:
                     break
                 got = self._datagram(data)
@@ -405,9 +233,9 @@ class _IpChannel(_Channel):
                     continue
                 if rseq != seq:
                     if r.kind != "done":
-                        self.d.stale += 1
+                        self.d.count(stale=1)
                     continue
-                if self.d._answers(r, inquiry):
+                if self.d.answers(r, inquiry):
                     return r
         return None
 
@@ -430,7 +258,7 @@ class _IpChannel(_Channel):
         return r if isinstance(r, Reply) else None
 
     async def close(self) -> None:
-        self.dg.close()
+        await self.dg.close()
 
 
 # --------------------------------------------------------------------------- driver
@@ -472,7 +300,7 @@ class ViscaDriver(HeadDriverBase):
         local_port: int = 0,
     ) -> None:
         self.link: Link = parse_link(link)
-        _check_address(address)
+        check_address(address)
         if not 1 <= pan_speed <= PAN_SPEED_MAX:
             raise ValueError(f"pan_speed must be in 1..0x18, got {pan_speed!r}")
         if not 1 <= tilt_speed <= TILT_SPEED_MAX:
@@ -524,7 +352,6 @@ class ViscaDriver(HeadDriverBase):
         self._last_ok = 0.0  # monotonic time of the last valid reply
         self._cmd_fault = ""
         self._inq_fault = ""
-        self._measured: tuple[int, float, float] | None = None  # stamp_ns, pan, tilt
         # counters
         self.replies = 0
         self.malformed = 0
@@ -538,16 +365,14 @@ class ViscaDriver(HeadDriverBase):
 
     async def open(self, bridge: Any) -> None:
         """Open the link, check the head answers within ``timeout_s``, start the task."""
-        self._bridge = bridge
+        self._bind(bridge)
         deadline = time.monotonic() + self.timeout_s
         if self.link.kind == "udp":
             dg = await open_datagram(self.link, local_port=self.local_port)
             self._chan = _IpChannel(self, dg)
         else:
-            reader, writer = await open_stream(
-                self.link, baudrate=self.baudrate, timeout=self.timeout_s
-            )
-            self._chan = _StreamChannel(self, reader, writer)
+            link = await open_stream(self.link, baudrate=self.baudrate, timeout=self.timeout_s)
+            self._chan = _StreamChannel(self, link)
         try:
             why = await self._chan.start(deadline)
             if not why:
@@ -570,7 +395,7 @@ class ViscaDriver(HeadDriverBase):
             if r is None:
                 continue
             if r.kind == "position":
-                self._measure(r)
+                self._position(r)
                 return ""
             why = f"device error: {r.error} (to the pan-tilt inquiry)"
             await asyncio.sleep(min(self.reply_timeout_s, max(0.0, deadline - time.monotonic())))
@@ -624,7 +449,15 @@ class ViscaDriver(HeadDriverBase):
     def _alive(self) -> None:
         self._last_ok = time.monotonic()
 
-    def _decoded(self, raw: bytes) -> Reply | None:
+    def control_reply(self, counted: bool) -> None:
+        self._alive()
+        self.replies += int(counted)
+
+    def count(self, malformed: int = 0, stale: int = 0) -> None:
+        self.malformed += malformed
+        self.stale += stale
+
+    def decoded(self, raw: bytes) -> Reply | None:
         """Decode and account for one reply frame; None when malformed or not for us."""
         r = decode_reply(raw)
         if r is None:
@@ -638,7 +471,7 @@ class ViscaDriver(HeadDriverBase):
             self.completions += 1
         return r
 
-    def _answers(self, r: Reply, inquiry: bool) -> bool:
+    def answers(self, r: Reply, inquiry: bool) -> bool:
         """Whether ``r`` answers the request in flight (side effects for the others)."""
         if inquiry:
             if r.kind == "position":
@@ -657,20 +490,12 @@ class ViscaDriver(HeadDriverBase):
         retry = self.period_s if r.code in RETRY_NEXT_CYCLE else ERROR_RETRY_S
         self._retry_at = time.monotonic() + retry
 
-    def _measure(self, r: Reply) -> None:
-        now_ns = int(self._bridge.clock.now_ns())
-        pan = counts_to_angle(r.pan, self.pan_counts_per_deg, self.pan_sign)
-        tilt = counts_to_angle(r.tilt, self.tilt_counts_per_deg, self.tilt_sign)
-        pan_rate = tilt_rate = 0.0
-        if self._measured is not None and now_ns > self._measured[0]:
-            dt = (now_ns - self._measured[0]) / 1e9
-            pan_rate = (pan - self._measured[1]) / dt
-            tilt_rate = (tilt - self._measured[2]) / dt
-        self._measured = (now_ns, pan, tilt)
-        self._publish(now_ns, pan, tilt, pan_rate, tilt_rate)
-
-    def _publish(self, now_ns: int, pan: float, tilt: float, pr: float, tr: float) -> None:
-        self._report(pan, tilt, pr, tr, self.fault(), stamp_ns=now_ns)
+    def _position(self, r: Reply) -> None:
+        """Report a position reply (counts) as damn angles."""
+        self._measure(
+            counts_to_angle(r.pan, self.pan_counts_per_deg, self.pan_sign),
+            counts_to_angle(r.tilt, self.tilt_counts_per_deg, self.tilt_sign),
+        )
 
     async def _write_target(self, target: tuple[int, int]) -> None:
         assert self._chan is not None
@@ -693,14 +518,13 @@ class ViscaDriver(HeadDriverBase):
             self.timeouts += 1
         elif r.kind == "position":
             self._inq_fault = ""
-            self._measure(r)
+            self._position(r)
             return
         else:
             self.errors += 1
             self._inq_fault = f"device error: {r.error}"
         # no fresh position: republish the last one with the fault
-        if self._measured is not None:
-            self._publish(int(self._bridge.clock.now_ns()), *self._measured[1:], 0.0, 0.0)
+        self._report_held()
 
     async def _run(self) -> None:
         next_poll = time.monotonic()
