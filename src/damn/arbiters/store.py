@@ -49,12 +49,22 @@ from numpy.typing import NDArray
 
 from damn.clock import NS
 from damn.geometry import angle_diff
-from damn.messages import MESSAGE_TYPES, Codec, Message, Pose2D, WeightTable, WireError, peek_type
+from damn.messages import (
+    MESSAGE_TYPES,
+    BehaviorStatus,
+    Codec,
+    Message,
+    Pose2D,
+    WeightTable,
+    WireError,
+    peek_type,
+)
 from damn.topics import check_name
 
 V = TypeVar("V", bound=Message)
 
-Status = Literal["unknown", "zero_weight", "future", "stale", "pose", "space", "valid"]
+Status = BehaviorStatus
+"""A kept vote's status each cycle (the wire's :data:`~damn.messages.BehaviorStatus`)."""
 #: Reasons a vote sample is refused on receipt beyond the wire reasons.
 StoreReason = Literal["key", "name", "departed", "swapped", "older"]
 STORE_REASONS: tuple[StoreReason, ...] = ("key", "name", "departed", "swapped", "older")

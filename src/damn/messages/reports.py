@@ -16,7 +16,9 @@ from damn.wire import (
 # --------------------------------------------------------------------------- introspection
 
 
-BehaviorStatus = Literal["valid", "stale", "pose", "future", "unknown", "zero_weight", "space"]
+BehaviorStatus = Literal["unknown", "zero_weight", "future", "stale", "pose", "space", "valid"]
+"""A behavior's status in a report (``BehaviorEntry.status``), the vote store's
+classification of its kept vote each cycle (``docs/protocol.md``, validity rules)."""
 
 
 class BehaviorEntry(msgspec.Struct, frozen=True, kw_only=True):
