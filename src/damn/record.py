@@ -41,8 +41,9 @@ key expression, wire schema version, damn version, start time) and
 ``damn.stats`` (written on close: counts, undecodable samples per reason,
 samples the subscription dropped on overflow). Chunks are zstd-compressed and
 flushed at least every ``flush_interval_s`` so a killed recorder loses little;
-``mcap recover`` repairs such a file, and the readers here read what precedes
-the damage.
+``mcap recover`` repairs such a file, and :class:`Reading` (the one reader of
+recordings: replay, summaries, CSV and the operator's tools all use it) reads
+what precedes the damage.
 """
 
 from __future__ import annotations
@@ -51,13 +52,16 @@ import asyncio
 import contextlib
 import copy
 import csv
+import importlib
 import json
 import logging
 import math
+import struct
 import time
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
+from io import BytesIO
 from pathlib import Path
 from typing import IO, Any
 
@@ -66,7 +70,8 @@ import msgspec
 from damn.extras import extra
 
 with extra("record", "recordings"):  # a robot that only drives does not need mcap
-    from mcap.records import Channel, Metadata
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Chunk, Metadata
     from mcap.records import Message as McapMessage
     from mcap.stream_reader import StreamReader
     from mcap.writer import CompressionType, Writer
@@ -88,6 +93,9 @@ JSON_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 
 _U64 = 1 << 64
+_RECORD = struct.Struct("<BQ")  # an MCAP record's opcode and length
+_MESSAGE = struct.Struct("<HIQQ")  # a message's channel id, sequence, log time, publish time
+_OP_CHANNEL, _OP_MESSAGE = 0x04, 0x05
 _JSON = msgspec.json.Encoder()
 
 OnMessage = Callable[[str, "Message | None", "RecordStats"], None]
@@ -223,14 +231,12 @@ def _inline(node: Any, defs: dict[str, Any]) -> Any:
 # --------------------------------------------------------------------------- writing
 
 
-def _stamp_of(msg: Message) -> int | None:
+def stamp_of(msg: Any) -> int | None:
+    """A message's own time (``stamp_ns``, or ``header.stamp_ns`` for votes), or None."""
     stamp = getattr(msg, "stamp_ns", None)
     if stamp is None:
-        header = getattr(msg, "header", None)
-        stamp = getattr(header, "stamp_ns", None)
-    if isinstance(stamp, int) and not isinstance(stamp, bool) and 0 <= stamp < _U64:
-        return stamp
-    return None
+        stamp = getattr(getattr(msg, "header", None), "stamp_ns", None)
+    return stamp if isinstance(stamp, int) and not isinstance(stamp, bool) else None
 
 
 def _damn_version() -> str:
@@ -295,8 +301,8 @@ class _McapOut:
         return cid
 
     def write(self, key: str, payload: bytes, msg: Message | None, log_ns: int, seq: int) -> None:
-        stamp = _stamp_of(msg) if msg is not None else None
-        publish_ns = log_ns if stamp is None else stamp
+        stamp = stamp_of(msg)
+        publish_ns = stamp if stamp is not None and 0 <= stamp < _U64 else log_ns
         sequence = seq & 0xFFFFFFFF
         self._writer.add_message(
             channel_id=self._raw_channel(key),
@@ -443,58 +449,133 @@ def _record_one(out: _McapOut, stats: RecordStats, key: str, payload: bytes) -> 
 # --------------------------------------------------------------------------- reading
 
 
-@dataclass
-class _Scan:
-    """What a linear read of a file found besides messages."""
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One recorded message, as :class:`Reading` yields it.
 
-    truncated: bool = False
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-
-
-def _key_of(channel: Channel) -> str:
-    key = channel.metadata.get("damn.key")
-    if key:
-        return key
-    topic = channel.topic
-    return topic[: -len(RAW_SUFFIX)] if topic.endswith(RAW_SUFFIX) else topic
-
-
-def _is_raw(channel: Channel) -> bool:
-    role = channel.metadata.get("damn.role")
-    return role == "raw" if role else channel.message_encoding == RAW_ENCODING
-
-
-def _messages(path: Path, scan: _Scan) -> Generator[tuple[Channel, McapMessage], None, None]:
-    """Every message of ``path`` in file order (= receive order), in one linear read.
-
-    Also collects the metadata records into ``scan``. A file cut short (a
-    recorder killed before it finished) yields what precedes the damage and
-    sets ``scan.truncated``; a file that is not MCAP at all raises ValueError.
+    ``log_ns`` is the recorder's ``log_time`` and ``publish_ns`` the ``publish_time``
+    (ns; see the layout above). ``data`` is the payload byte for byte: on a raw channel
+    (``twin`` None) the MessagePack sample as received, on a JSON channel (``twin`` the
+    message type it decoded as) its JSON text.
     """
-    channels: dict[int, Channel] = {}
-    started = False
-    with Path(path).open("rb") as f:
-        records = StreamReader(f).records
-        while True:
-            try:
-                rec = next(records)
-            except StopIteration:
-                return
-            except Exception as e:  # torn tail: struct.error, EndOfFile, zstd errors, ...
-                if not started:
-                    raise ValueError(f"{path} is not an MCAP file ({e})") from e
-                log.warning("%s: stopped reading at damaged data (%s)", path, e)
-                scan.truncated = True
-                return
-            started = True
-            if isinstance(rec, McapMessage):
-                channel = channels.get(rec.channel_id)
-                if channel is not None:
-                    yield channel, rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Metadata):
-                scan.metadata[rec.name] = dict(rec.metadata)
+
+    key: str
+    log_ns: int
+    data: bytes
+    publish_ns: int
+    twin: str | None = None
+
+
+class Reading:
+    """One linear read of a recording, in file order (which is the receive order).
+
+    Iterating yields a :class:`Sample` for every raw sample whose key ``keep`` accepts
+    (every one when ``keep`` is None) and, with ``twins``, for every JSON twin of such a
+    key too. Meanwhile ``metadata`` collects the file's metadata records (name -> map).
+
+    A file cut short (a recorder killed before it finished) yields what precedes the
+    damage, logs a warning and sets ``truncated``. Raises FileNotFoundError when there is
+    no file and ValueError for one that is not MCAP. Chunks are taken apart here with
+    :mod:`struct`, and the messages of channels not read are skipped without being
+    copied: several times faster than record by record through the mcap reader.
+    """
+
+    def __init__(
+        self, path: Path, keep: Callable[[str], bool] | None = None, *, twins: bool = False
+    ) -> None:
+        self.path = Path(path)
+        self.keep = keep
+        self.twins = twins
+        self.truncated = False
+        self.metadata: dict[str, dict[str, str]] = {}
+        # channel id -> (key, twin type or None for raw) of a channel read; None: skipped
+        self._wanted: dict[int, tuple[str, str | None] | None] = {}
+
+    def __iter__(self) -> Generator[Sample, None, None]:
+        path = self.path
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such file")
+        started = False
+        with path.open("rb") as f:
+            records = StreamReader(f, emit_chunks=True).records
+            while True:
+                try:
+                    rec = next(records)
+                except StopIteration:
+                    return
+                except Exception as e:  # a torn tail: struct.error, EndOfFile, zstd errors, ...
+                    if not started:
+                        raise ValueError(f"{path} is not an MCAP file ({e})") from e
+                    self._damaged("damaged data", e)
+                    return
+                started = True
+                if isinstance(rec, Chunk):
+                    try:
+                        found = list(self._chunk(rec))  # a chunk is read whole or not at all
+                    except Exception as e:
+                        self._damaged("a damaged chunk", e)
+                        return
+                    yield from found
+                elif isinstance(rec, Channel):
+                    self._channel(rec)
+                elif isinstance(rec, McapMessage):
+                    wanted = self._wanted.get(rec.channel_id)
+                    if wanted is not None:
+                        key, twin = wanted
+                        yield Sample(key, rec.log_time, bytes(rec.data), rec.publish_time, twin)
+                elif isinstance(rec, Metadata):
+                    self.metadata[rec.name] = dict(rec.metadata)
+
+    def _damaged(self, what: str, e: Exception) -> None:
+        log.warning("%s: stopped reading at %s (%s)", self.path, what, e)
+        self.truncated = True
+
+    def _channel(self, ch: Channel) -> None:
+        key = ch.metadata.get("damn.key")
+        if not key:
+            key = ch.topic[: -len(RAW_SUFFIX)] if ch.topic.endswith(RAW_SUFFIX) else ch.topic
+        role = ch.metadata.get("damn.role")
+        raw = role == "raw" if role else ch.message_encoding == RAW_ENCODING
+        if (raw or self.twins) and (self.keep is None or self.keep(key)):
+            self._wanted[ch.id] = (key, None if raw else ch.metadata.get("damn.type") or ch.topic)
+        else:
+            self._wanted[ch.id] = None
+
+    def _chunk(self, chunk: Chunk) -> Iterator[Sample]:
+        if chunk.compression == "zstd":
+            import zstandard
+
+            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            lz4 = importlib.import_module("lz4.frame")  # mcap's optional codec (untyped)
+            data = lz4.decompress(chunk.data)
+        elif chunk.compression == "":
+            data = bytes(chunk.data)
+        else:
+            raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+        off, end = 0, len(data)
+        while off < end:
+            op, length = _RECORD.unpack_from(data, off)
+            body = off + _RECORD.size
+            if op == _OP_MESSAGE:
+                cid, _seq, log_ns, publish_ns = _MESSAGE.unpack_from(data, body)
+                wanted = self._wanted.get(cid)
+                if wanted is not None:
+                    key, twin = wanted
+                    payload = data[body + _MESSAGE.size : body + length]
+                    yield Sample(key, log_ns, payload, publish_ns, twin)
+            elif op == _OP_CHANNEL:
+                self._channel(Channel.read(ReadDataStream(BytesIO(data[body : body + length]))))
+            off = body + length
+
+
+def samples(path: Path, keep: Callable[[str], bool] | None = None) -> Iterator[Sample]:
+    """The raw samples of ``path`` whose key ``keep`` accepts, in receive order.
+
+    :class:`Reading` without the twins, for a reader that needs neither the metadata nor
+    whether the file was cut short (it logs that).
+    """
+    return iter(Reading(path, keep))
 
 
 def _speed_ok(speed: float) -> None:
@@ -555,22 +636,20 @@ async def replay(
     publishers: dict[str, RawPublisher] = {}
     try:
         while True:
-            scan = _Scan()
+            reading = Reading(Path(path))
             first_log: int | None = None
             start = ev_loop.time()
             since_yield = 0
-            with contextlib.closing(_messages(Path(path), scan)) as messages:
-                for channel, message in messages:
-                    if not _is_raw(channel):
-                        continue
-                    key = _key_of(channel)
+            with contextlib.closing(iter(reading)) as messages:
+                for message in messages:
+                    key = message.key
                     if keyexpr_filter is not None and not keyexpr_matches(keyexpr_filter, key):
                         stats.skipped += 1
                         continue
                     if first_log is None:
-                        first_log = message.log_time
+                        first_log = message.log_ns
                     if speed > 0:
-                        due = start + max(0, message.log_time - first_log) / 1e9 / speed
+                        due = start + max(0, message.log_ns - first_log) / 1e9 / speed
                         delay = due - ev_loop.time()
                         if delay > 0:
                             await asyncio.sleep(delay)
@@ -580,7 +659,7 @@ async def replay(
                     if pub is None:
                         pub = transport.publisher(target, kind=_kind_for(target))
                         publishers[target] = pub
-                    data = bytes(message.data)
+                    data = message.data
                     pub.put(data)
                     if on_publish is not None:
                         on_publish(target, data)
@@ -590,7 +669,7 @@ async def replay(
                     if since_yield >= 64:
                         since_yield = 0
                         await asyncio.sleep(0)
-            stats.truncated = stats.truncated or scan.truncated
+            stats.truncated = stats.truncated or reading.truncated
             stats.passes += 1
             if not loop or first_log is None:  # nothing to loop over: stop
                 break
@@ -610,22 +689,22 @@ def summarize(path: Path) -> dict[str, Any]:
     "start_ns", "end_ns", "duration_s", "rate_hz"}``. Counts come from the
     raw channels; ``bad`` are samples that did not decode.
     """
-    scan = _Scan()
+    reading = Reading(Path(path), twins=True)
     keys: dict[str, dict[str, Any]] = {}
     total = 0
-    for channel, message in _messages(Path(path), scan):
-        key = _key_of(channel)
+    for message in reading:
         entry = keys.setdefault(
-            key, {"messages": 0, "decoded": 0, "types": {}, "start_ns": None, "end_ns": None}
+            message.key,
+            {"messages": 0, "decoded": 0, "types": {}, "start_ns": None, "end_ns": None},
         )
-        if _is_raw(channel):
+        if message.twin is None:
             total += 1
             entry["messages"] += 1
-            t = message.log_time
+            t = message.log_ns
             entry["start_ns"] = t if entry["start_ns"] is None else min(entry["start_ns"], t)
             entry["end_ns"] = t if entry["end_ns"] is None else max(entry["end_ns"], t)
         else:
-            name = channel.metadata.get("damn.type") or channel.topic
+            name = message.twin
             entry["types"][name] = entry["types"].get(name, 0) + 1
             entry["decoded"] += 1
     out_keys: dict[str, dict[str, Any]] = {}
@@ -645,7 +724,7 @@ def summarize(path: Path) -> dict[str, Any]:
         }
     starts = [e["start_ns"] for e in out_keys.values() if e["start_ns"] is not None]
     ends = [e["end_ns"] for e in out_keys.values() if e["end_ns"] is not None]
-    meta = scan.metadata
+    meta = reading.metadata
     info = meta.get("damn", {})
     start_ns = min(starts) if starts else None
     end_ns = max(ends) if ends else None
@@ -660,7 +739,7 @@ def summarize(path: Path) -> dict[str, Any]:
         "duration_s": (
             (end_ns - start_ns) / 1e9 if start_ns is not None and end_ns is not None else 0.0
         ),
-        "truncated": scan.truncated,
+        "truncated": reading.truncated,
         "metadata": meta,
         "keys": out_keys,
     }
@@ -681,19 +760,17 @@ def export_csv(path: Path, key: str, out_csv: Path | IO[str]) -> int:
     rows: list[dict[str, Any]] = []
     columns: dict[str, None] = dict.fromkeys(["log_time_ns", "publish_time_ns", "t_s", "type"])
     first: int | None = None
-    for channel, message in _messages(Path(path), _Scan()):
-        if not _is_raw(channel) or _key_of(channel) != key:
-            continue
+    for message in Reading(Path(path), lambda k: k == key):
         try:
             msg = ANY_CODEC.decode(message.data)
         except WireError:
             continue
         if first is None:
-            first = message.log_time
+            first = message.log_ns
         row: dict[str, Any] = {
-            "log_time_ns": message.log_time,
-            "publish_time_ns": message.publish_time,
-            "t_s": (message.log_time - first) / 1e9,
+            "log_time_ns": message.log_ns,
+            "publish_time_ns": message.publish_ns,
+            "t_s": (message.log_ns - first) / 1e9,
             "type": type(msg).__name__,
         }
         _flatten(to_builtins(msg), "", row)
@@ -734,12 +811,16 @@ __all__ = [
     "LAYOUT",
     "RAW_SUFFIX",
     "OnMessage",
+    "Reading",
     "RecordStats",
     "ReplayStats",
+    "Sample",
     "export_csv",
     "json_schema",
     "ns_remap",
     "record",
     "replay",
+    "samples",
+    "stamp_of",
     "summarize",
 ]
