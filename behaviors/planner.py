@@ -27,11 +27,11 @@ from behaviors.seek_goal import (
     pursuit_curvature,
 )
 from damn import Inputs, TurnBehavior, bump
+from damn.clock import NS
 from damn.messages import VehicleState
 from damn.sim import ObstacleMap, Scenario, load_scenario
 
 _SQRT2 = math.sqrt(2.0)
-_NS = 1_000_000_000
 #: Cells per signed-distance query batch when building the grid (bounds memory).
 _CHUNK = 4096
 
@@ -292,7 +292,7 @@ class GlobalPlanner(TurnBehavior):
     def _due(self, stamp_ns: int) -> bool:
         if self._plan_ns is None or stamp_ns < self._plan_ns:
             return True
-        return stamp_ns - self._plan_ns >= self.replan_s * _NS
+        return stamp_ns - self._plan_ns >= self.replan_s * NS
 
     # ------------------------------------------------------------------ voting
 

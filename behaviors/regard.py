@@ -25,7 +25,8 @@ from numpy.typing import NDArray
 from damn import Input, Inputs
 from damn.behavior import Polygon, RegionBehavior
 from damn.camera import HeadModel, fill_polygon
-from damn.geometry import points_to_world_frame
+from damn.clock import NS
+from damn.geometry import points_to_world_frame, wrap_angle
 from damn.messages import DriveCommand, HeadState, Pose2D, RangeScan
 
 from .seek_goal import parse_point, positive
@@ -143,7 +144,7 @@ class AvoidKnownObstacles(RegionBehavior):
             self.remember(scan)
         if st is None:
             return None
-        horizon = st.stamp_ns - int(self.memory_s * 1e9)
+        horizon = st.stamp_ns - int(self.memory_s * NS)
         self.known = {k: t for k, t in self.known.items() if t >= horizon}
         if not self.known:
             return []
@@ -222,7 +223,7 @@ class LookNextToMapped(RegionBehavior):
             x, y = (ix + 0.5) * cm, (iy + 0.5) * cm
             d = math.hypot(x - p.x, y - p.y)
             bearing = math.atan2(y - p.y, x - p.x) - p.theta
-            bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+            bearing = wrap_angle(bearing)
             if d <= self.model.range_max and abs(bearing) <= self.max_bearing:
                 rows.append((d, x, y))
         rows.sort()

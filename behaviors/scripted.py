@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from behaviors.seek_goal import SeekGoal
 from damn import Inputs, SpeedBehavior, TurnBehavior, bump
+from damn.clock import NS
 from damn.messages import Pose2D
 
 
@@ -43,13 +44,13 @@ class Bump(TurnBehavior):
 
     def vote(self, inputs: Inputs) -> NDArray[np.float64] | None:
         if self.silent_after_s is not None:
-            elapsed = (self.clock.now_ns() - self.started_ns) / 1e9
+            elapsed = (self.clock.now_ns() - self.started_ns) / NS
             if elapsed > self.silent_after_s:
                 return None
         return self._votes
 
     def stamp_ns(self) -> int:
-        return super().stamp_ns() + int(self.stamp_offset_s * 1e9)
+        return super().stamp_ns() + int(self.stamp_offset_s * NS)
 
     def vote_pose(self) -> Pose2D:
         pose = super().vote_pose()

@@ -16,9 +16,8 @@ from numpy.typing import NDArray
 
 from behaviors.seek_goal import clip_to_space, default_bump_width, positive
 from damn import Inputs, SpeedBehavior, TurnBehavior, bump
+from damn.clock import NS
 from damn.messages import TeleopCommand
-
-_NS = 1_000_000_000
 
 
 def fresh_command(inputs: Inputs, now_ns: int, timeout_s: float) -> TeleopCommand | None:
@@ -27,7 +26,7 @@ def fresh_command(inputs: Inputs, now_ns: int, timeout_s: float) -> TeleopComman
     cmd = inputs.get("teleop")
     if not isinstance(cmd, TeleopCommand):
         return None
-    if abs(now_ns - cmd.stamp_ns) > timeout_s * _NS:
+    if abs(now_ns - cmd.stamp_ns) > timeout_s * NS:
         return None
     return cmd
 

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from damn import Input, Inputs
 from damn.behavior import Elements, UtilityBehavior
+from damn.clock import NS
 from damn.geometry import points_to_world_frame
 from damn.messages import Pose2D, RangeScan
 
@@ -211,7 +212,7 @@ class RouteUtility(UtilityBehavior):
         if st is None:
             return None
         p = st.pose
-        stale = self._plan_ns is None or st.stamp_ns - self._plan_ns > self.replan_s * 1e9
+        stale = self._plan_ns is None or st.stamp_ns - self._plan_ns > self.replan_s * NS
         strayed = self.plan is not None and abs(self.plan.project(p.x, p.y).offset) > self.stray
         if self.plan is None or stale or strayed:
             self._plan_ns = st.stamp_ns

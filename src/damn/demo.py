@@ -20,6 +20,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from damn.clock import NS
 from damn.deploy import Deployment, check_wiring, parse_deployment, project_root
 from damn.deploy.supervisor import Supervisor
 from damn.extras import extra
@@ -159,7 +160,7 @@ class MissionMonitor:
         return None
 
     def elapsed(self, st: SimStatus) -> float:
-        return (st.stamp_ns - (self.t0_ns or st.stamp_ns)) / 1e9
+        return (st.stamp_ns - (self.t0_ns or st.stamp_ns)) / NS
 
     def contributing(self) -> str:
         rep = self.log.last_turn
@@ -257,7 +258,7 @@ def head_footprints(
     model = head_model(sim.params["head"])
     out, last_t = [], -math.inf
     for st in statuses:
-        t = st.stamp_ns / 1e9
+        t = st.stamp_ns / NS
         if st.head_pan is None or st.head_tilt is None or t - last_t < every_s:
             continue
         last_t = t

@@ -67,6 +67,7 @@ from typing import IO, Any
 
 import msgspec
 
+from damn.clock import NS
 from damn.extras import extra
 
 with extra("record", "recordings"):  # a robot that only drives does not need mcap
@@ -132,7 +133,7 @@ class RecordStats:
         """Time from the first to the last recorded sample (s)."""
         if self.first_ns is None or self.last_ns is None:
             return 0.0
-        return (self.last_ns - self.first_ns) / 1e9
+        return (self.last_ns - self.first_ns) / NS
 
     def as_dict(self) -> dict[str, Any]:
         """A JSON-friendly view (for ``damn record`` to print)."""
@@ -649,7 +650,7 @@ async def replay(
                     if first_log is None:
                         first_log = message.log_ns
                     if speed > 0:
-                        due = start + max(0, message.log_ns - first_log) / 1e9 / speed
+                        due = start + max(0, message.log_ns - first_log) / NS / speed
                         delay = due - ev_loop.time()
                         if delay > 0:
                             await asyncio.sleep(delay)
@@ -712,7 +713,7 @@ def summarize(path: Path) -> dict[str, Any]:
         e = keys[key]
         if not e["messages"]:  # a JSON channel without raw twin: not our layout
             e["messages"] = e["decoded"]
-        span = ((e["end_ns"] or 0) - (e["start_ns"] or 0)) / 1e9
+        span = ((e["end_ns"] or 0) - (e["start_ns"] or 0)) / NS
         out_keys[key] = {
             "messages": e["messages"],
             "bad": max(0, e["messages"] - e["decoded"]),
@@ -737,7 +738,7 @@ def summarize(path: Path) -> dict[str, Any]:
         "start_ns": start_ns,
         "end_ns": end_ns,
         "duration_s": (
-            (end_ns - start_ns) / 1e9 if start_ns is not None and end_ns is not None else 0.0
+            (end_ns - start_ns) / NS if start_ns is not None and end_ns is not None else 0.0
         ),
         "truncated": reading.truncated,
         "metadata": meta,
@@ -770,7 +771,7 @@ def export_csv(path: Path, key: str, out_csv: Path | IO[str]) -> int:
         row: dict[str, Any] = {
             "log_time_ns": message.log_ns,
             "publish_time_ns": message.publish_ns,
-            "t_s": (message.log_ns - first) / 1e9,
+            "t_s": (message.log_ns - first) / NS,
             "type": type(msg).__name__,
         }
         _flatten(to_builtins(msg), "", row)

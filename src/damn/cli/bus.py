@@ -18,6 +18,7 @@ from typing import Annotated, Any
 import typer
 
 from damn.cli.common import G, app, client_settings, fail, run_async, settings
+from damn.clock import NS
 from damn.settings import ZenohSettings
 from damn.topics import Topics, check_name
 from damn.version import __version__
@@ -179,7 +180,7 @@ def nodes(
                     "name": name,
                     "host": found.host if found else "?",
                     "pid": found.pid if found else None,
-                    "uptime_s": round((now - found.started_ns) / 1e9, 1) if found else None,
+                    "uptime_s": round((now - found.started_ns) / NS, 1) if found else None,
                     "stats": found.stats if found else {},
                     "info": found.info if found else {},
                 }

@@ -40,6 +40,7 @@ from typing import Any
 import msgspec
 
 from damn.camera import HeadModel
+from damn.clock import NS
 from damn.extras import extra
 from damn.messages import (
     ANY_CODEC,
@@ -162,7 +163,7 @@ def _points(xy: Iterable[Any], z: float) -> list[Point3]:
 
 
 def _stamp(ns: int) -> Timestamp:
-    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+    return Timestamp(sec=ns // NS, nsec=ns % NS)
 
 
 def scene_update(

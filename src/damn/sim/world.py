@@ -27,10 +27,9 @@ from typing import ClassVar, Final
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from damn.geometry import beam_angles, scan_points
+from damn.geometry import beam_angles, scan_points, wrap_angle
 from damn.sim.generate import SCENARIO_KINDS, ScenarioKind, free_path_exists, generate_scenario
 from damn.sim.scenario import (
-    _TWO_PI,
     CircleObstacle,
     PolygonObstacle,
     Pose,
@@ -327,7 +326,7 @@ class World:
         self._beam_angles = scenario.sensor.angles()  # vehicle frame (rad)
         self._x = scenario.start.x  # world frame (m)
         self._y = scenario.start.y
-        self._theta = math.remainder(scenario.start.theta, _TWO_PI)  # (rad)
+        self._theta = wrap_angle(scenario.start.theta)  # (rad)
         self._speed = 0.0  # (m/s)
         self._curv = 0.0  # (1/m)
         self._t = 0.0  # (s)
@@ -485,7 +484,7 @@ class World:
                 self.in_collision = False
             self.distance_travelled += math.hypot(nx - self._x, ny - self._y)
             self._x, self._y = nx, ny
-            self._theta = math.remainder(self._theta + dth, _TWO_PI)
+            self._theta = wrap_angle(self._theta + dth)
             self._clear = c_new
             if c_new < self.min_clearance:
                 self.min_clearance = c_new
