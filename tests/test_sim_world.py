@@ -20,11 +20,11 @@ from damn.sim import (
     ObstacleMap,
     PolygonObstacle,
     Pose,
-    RangeScan,
     Road,
     Scenario,
     ScenarioError,
     SensorParams,
+    SimScan,
     VehicleParams,
     World,
     free_path_exists,
@@ -410,7 +410,7 @@ def test_different_seed_changes_noise() -> None:
 def test_scan_sees_circle_dead_ahead() -> None:
     sc = open_field(circles=[CircleObstacle(x=5.0, y=0.0, radius=0.5)])
     scan = World(sc).scan()
-    assert isinstance(scan, RangeScan)
+    assert isinstance(scan, SimScan)
     assert scan.ranges.dtype == np.float32
     assert scan.ranges.shape == (61,)
     assert scan.angle_min == pytest.approx(-math.pi / 2)

@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "angle_diff",
     "beam_angles",
+    "offset_polyline",
     "points_to_vehicle_frame",
     "points_to_world_frame",
     "relative_pose",
@@ -126,3 +127,19 @@ def scan_points(
     tx, ty, dth = origin
     aa = aa + dth
     return np.stack((tx + rr * np.cos(aa), ty + rr * np.sin(aa)), axis=1)
+
+
+def offset_polyline(points: NDArray[np.float64], offset: float) -> NDArray[np.float64]:
+    """A polyline (N, 2) moved sideways by ``offset`` (m, left of its direction positive),
+    with mitred joins (a mitre at most 1/0.3 times the offset): road edges and bands."""
+    e = np.diff(points, axis=0)
+    e /= np.hypot(e[:, 0], e[:, 1])[:, None]
+    nrm = np.stack((-e[:, 1], e[:, 0]), axis=1)  # left normals of the segments
+    out = np.empty_like(points)
+    out[0] = points[0] + offset * nrm[0]
+    out[-1] = points[-1] + offset * nrm[-1]
+    for i in range(1, len(points) - 1):
+        m = nrm[i - 1] + nrm[i]
+        m /= np.hypot(*m)
+        out[i] = points[i] + m * (offset / max(float(m @ nrm[i]), 0.3))
+    return out

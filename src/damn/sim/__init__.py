@@ -3,13 +3,16 @@
 Pure numpy + pydantic; the simulator process wraps :class:`World` and talks over the bus.
 See :mod:`damn.sim.world` for frames and units.
 
-- :mod:`damn.sim.scenario`: the scenario schema and scenario TOML files.
+- :mod:`damn.sim.obstacles`: obstacle shapes and their geometry (signed distance, rays).
+- :mod:`damn.sim.scenario`: the scenario schema.
 - :mod:`damn.sim.generate`: scenario generation (``gen:<kind>:<seed>``).
-- :mod:`damn.sim.world`: the world dynamics (obstacles, vehicle, sensor, collisions).
+- :mod:`damn.sim.files`: scenario TOML files (``load_scenario`` also reads ``gen:`` specs).
+- :mod:`damn.sim.world`: the world dynamics (vehicle, sensor, collisions).
 - :mod:`damn.sim.render`: trajectory plots.
 - :mod:`damn.sim.node`: the simulator process on the bus.
 """
 
+from damn.sim.files import ScenarioError, load_scenario, save_scenario, scenario_to_toml
 from damn.sim.generate import (
     HARD_KINDS,
     SCENARIO_KINDS,
@@ -17,22 +20,17 @@ from damn.sim.generate import (
     free_path_exists,
     generate_scenario,
 )
+from damn.sim.obstacles import CircleObstacle, ObstacleMap, PolygonObstacle
 from damn.sim.render import render_trajectory_png
 from damn.sim.scenario import (
-    CircleObstacle,
-    PolygonObstacle,
     Pose,
     Road,
     RoadProjection,
     Scenario,
-    ScenarioError,
     SensorParams,
     VehicleParams,
-    load_scenario,
-    save_scenario,
-    scenario_to_toml,
 )
-from damn.sim.world import ObstacleMap, RangeScan, VehicleState, World, obstacle_points
+from damn.sim.world import SimScan, SimState, World, obstacle_points
 
 __all__ = [
     "HARD_KINDS",
@@ -41,15 +39,15 @@ __all__ = [
     "ObstacleMap",
     "PolygonObstacle",
     "Pose",
-    "RangeScan",
     "Road",
     "RoadProjection",
     "Scenario",
     "ScenarioError",
     "ScenarioKind",
     "SensorParams",
+    "SimScan",
+    "SimState",
     "VehicleParams",
-    "VehicleState",
     "World",
     "free_path_exists",
     "generate_scenario",

@@ -1,7 +1,7 @@
 """Simulator scenario generation: deterministic benchmark scenarios from a kind and a seed.
 
 :func:`generate_scenario` (also reached through ``gen:<kind>:<seed>`` specs in
-:func:`~damn.sim.scenario.load_scenario`) builds one of :data:`SCENARIO_KINDS` with the
+:func:`~damn.sim.files.load_scenario`) builds one of :data:`SCENARIO_KINDS` with the
 ``_gen_*`` generators and their geometry helpers, redrawing until
 :func:`free_path_exists` holds. Pure numpy; the results are
 :class:`~damn.sim.scenario.Scenario` models.
@@ -16,7 +16,9 @@ from typing import Final, Literal, get_args
 import numpy as np
 from numpy.typing import NDArray
 
-from damn.sim.scenario import _TWO_PI, CircleObstacle, PolygonObstacle, Pose, Road, Scenario
+from damn.geometry import offset_polyline
+from damn.sim.obstacles import CircleObstacle, ObstacleMap, PolygonObstacle
+from damn.sim.scenario import Pose, Road, Scenario
 
 __all__ = [
     "HARD_KINDS",
@@ -47,8 +49,6 @@ def free_path_exists(scenario: Scenario, resolution: float = 0.15, margin: float
     xs = np.arange(xmin + 0.5 * resolution, xmax, resolution)
     ys = np.arange(ymin + 0.5 * resolution, ymax, resolution)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    from damn.sim.world import ObstacleMap  # lazily: damn.sim.world imports this module
-
     omap = ObstacleMap.from_scenario(scenario)
     free = omap.signed_distances(gx, gy) > scenario.vehicle.radius + margin
 
@@ -91,21 +91,6 @@ def _box(x0: float, y0: float, x1: float, y1: float) -> PolygonObstacle:
     return PolygonObstacle(points=[(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
 
 
-def _offset_polyline(points: FloatArray, offset: float) -> FloatArray:
-    """Offset a polyline (N, 2) by ``offset`` (m, left positive) with mitred joins."""
-    e = np.diff(points, axis=0)
-    e /= np.hypot(e[:, 0], e[:, 1])[:, None]
-    nrm = np.stack((-e[:, 1], e[:, 0]), axis=1)  # left normals of the segments
-    out = np.empty_like(points)
-    out[0] = points[0] + offset * nrm[0]
-    out[-1] = points[-1] + offset * nrm[-1]
-    for i in range(1, len(points) - 1):
-        m = nrm[i - 1] + nrm[i]
-        m /= np.hypot(*m)
-        out[i] = points[i] + m * (offset / max(float(m @ nrm[i]), 0.3))
-    return out
-
-
 def _far_from(cx: float, cy: float, r: float, keep: Iterable[tuple[float, float, float]]) -> bool:
     """True when the circle ``(cx, cy, r)`` stays clear of every ``(x, y, clearance)``."""
     return all(math.hypot(cx - kx, cy - ky) >= r + kc for kx, ky, kc in keep)
@@ -121,7 +106,7 @@ def _random_polygon(rng: np.random.Generator, cx: float, cy: float, size: float)
             size * float(rng.uniform(0.4, 0.9)),
             float(rng.uniform(0, math.pi)),
         )
-    a0 = float(rng.uniform(0, _TWO_PI))
+    a0 = float(rng.uniform(0, math.tau))
     angles = a0 + np.array([0.0, 2.1, 4.2]) + rng.uniform(-0.3, 0.3, 3)
     return PolygonObstacle(
         points=[(cx + size * math.cos(a), cy + size * math.sin(a)) for a in angles]
@@ -168,8 +153,8 @@ def _gen_corridor(rng: np.random.Generator, seed: int) -> Scenario:
     thick = 0.4  # wall thickness (m)
     polygons: list[PolygonObstacle] = []
     for side in (1.0, -1.0):
-        inner = _offset_polyline(pts, side * 0.5 * width)
-        outer = _offset_polyline(pts, side * (0.5 * width + thick))
+        inner = offset_polyline(pts, side * 0.5 * width)
+        outer = offset_polyline(pts, side * (0.5 * width + thick))
         for i in range(len(pts) - 1):
             quad = [inner[i], inner[i + 1], outer[i + 1], outer[i]]
             polygons.append(PolygonObstacle(points=[(float(p[0]), float(p[1])) for p in quad]))

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from damn.extras import extra as needs_extra
-from damn.sim.generate import _offset_polyline
+from damn.geometry import offset_polyline
 from damn.sim.scenario import Scenario
 
 __all__ = ["render_trajectory_png"]
@@ -68,7 +68,7 @@ def render_trajectory_png(
     if scenario.road is not None:
         pts = np.asarray(scenario.road.points, dtype=np.float64)
         half = 0.5 * scenario.road.width
-        band = np.vstack((_offset_polyline(pts, half), _offset_polyline(pts, -half)[::-1]))
+        band = np.vstack((offset_polyline(pts, half), offset_polyline(pts, -half)[::-1]))
         ax.add_patch(
             Polygon(
                 band, closed=True, facecolor="0.88", edgecolor="0.7", lw=0.8, label="road", zorder=1

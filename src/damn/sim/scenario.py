@@ -1,26 +1,22 @@
 """Simulator scenario schema: the map, start, goal, vehicle and sensor of a run.
 
-The pydantic models (:class:`Scenario` and its parts), their polygon helpers, and reading
-and writing scenario TOML files (:func:`load_scenario`, :func:`scenario_to_toml`,
-:func:`save_scenario`). Pure numpy + pydantic; no I/O besides scenario files. Frames and
-units are those of :mod:`damn.sim.world`; generated scenarios come from
-:mod:`damn.sim.generate`.
+The pydantic models (:class:`Scenario` and its parts; the obstacle shapes are those of
+:mod:`damn.sim.obstacles`). Pure numpy + pydantic, no I/O: scenario files are read and
+written by :mod:`damn.sim.files`, generated scenarios come from :mod:`damn.sim.generate`.
+Frames and units are those of :mod:`damn.sim.world`.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import tomllib
-from collections.abc import Sequence
-from pathlib import Path
-from typing import Any, Final, NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from damn.geometry import beam_angles
+from damn.sim.obstacles import CircleObstacle, ObstacleMap, PolygonObstacle
 
 __all__ = [
     "CircleObstacle",
@@ -29,85 +25,13 @@ __all__ = [
     "Road",
     "RoadProjection",
     "Scenario",
-    "ScenarioError",
     "SensorParams",
     "VehicleParams",
-    "load_scenario",
-    "save_scenario",
-    "scenario_to_toml",
 ]
 
 FloatArray = NDArray[np.float64]
 
 _TWO_PI: Final[float] = 2.0 * math.pi
-
-
-def _polygon_area(points: Sequence[tuple[float, float]]) -> float:
-    """Signed shoelace area (m^2), positive for CCW vertex order."""
-    area = 0.0
-    n = len(points)
-    for i in range(n):
-        x0, y0 = points[i]
-        x1, y1 = points[(i + 1) % n]
-        area += x0 * y1 - x1 * y0
-    return 0.5 * area
-
-
-def _point_in_polygon(x: float, y: float, points: Sequence[tuple[float, float]]) -> bool:
-    """Even-odd rule point containment (world frame, m)."""
-    inside = False
-    n = len(points)
-    for i in range(n):
-        ax, ay = points[i]
-        bx, by = points[(i + 1) % n]
-        if (ay > y) != (by > y) and x < ax + (y - ay) * (bx - ax) / (by - ay):
-            inside = not inside
-    return inside
-
-
-class CircleObstacle(BaseModel):
-    """A solid disc obstacle (a ``[[circles]]`` table in scenario files)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    x: float  # centre, world frame (m)
-    y: float  # centre, world frame (m)
-    radius: float = Field(gt=0.0)  # (m)
-
-    def contains(self, x: float, y: float) -> bool:
-        """True when world point ``(x, y)`` (m) lies strictly inside the disc."""
-        return math.hypot(x - self.x, y - self.y) < self.radius
-
-
-class PolygonObstacle(BaseModel):
-    """A solid simple polygon obstacle (a ``[[polygons]]`` table in scenario files).
-
-    ``points`` are world-frame vertices (m) in either winding order; at least 3, with
-    non-zero area. Self-intersecting outlines are not rejected but use the even-odd rule.
-    """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    points: list[tuple[float, float]] = Field(min_length=3)
-
-    @field_validator("points")
-    @classmethod
-    def _check_area(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
-        if abs(_polygon_area(v)) < 1e-9:
-            raise ValueError("polygon has zero area (collinear or repeated vertices)")
-        return v
-
-    def contains(self, x: float, y: float) -> bool:
-        """True when world point ``(x, y)`` (m) lies inside the polygon (even-odd rule)."""
-        return _point_in_polygon(x, y, self.points)
-
-    def centroid_and_radius(self) -> tuple[float, float, float]:
-        """Vertex centroid ``(cx, cy)`` and the radius of the circle around it enclosing
-        every vertex (all m); a cheap conservative bounding circle."""
-        pts = np.asarray(self.points, dtype=np.float64)
-        c = pts.mean(axis=0)
-        r = float(np.max(np.hypot(pts[:, 0] - c[0], pts[:, 1] - c[1])))
-        return float(c[0]), float(c[1]), r
 
 
 class RoadProjection(NamedTuple):
@@ -287,8 +211,6 @@ class Scenario(BaseModel):
     def point_clearance(self, x: float, y: float) -> float:
         """Distance (m) from the vehicle circle centred at world ``(x, y)`` to the nearest
         obstacle (or wall); negative when the vehicle would overlap it."""
-        from damn.sim.world import ObstacleMap  # lazily: damn.sim.world imports this module
-
         return ObstacleMap.from_scenario(self).signed_distance(x, y) - self.vehicle.radius
 
     def with_random_clutter(
@@ -326,121 +248,3 @@ class Scenario(BaseModel):
         data["circles"] = [*data["circles"], *(c.model_dump() for c in added)]
         data["name"] = name or self.name
         return Scenario.model_validate(data)
-
-
-class ScenarioError(ValueError):
-    """A scenario file could not be read or is invalid; the message names file and field."""
-
-
-def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
-    """Load a scenario from a TOML file, or a bundled scenario by bare name.
-
-    A :class:`~pathlib.Path`, or a string ending in ``.toml`` or containing a path
-    separator, is read as a file; any other string (``"default"``) is resolved with
-    :func:`damn.scenarios.scenario_path`. A missing top-level ``name`` defaults to the
-    file stem. Raises :class:`ScenarioError` for malformed TOML or invalid content (the
-    message lists each offending field), ``FileNotFoundError`` when nothing is found.
-    ``gen:<kind>:<seed>`` generates one with :func:`generate_scenario` instead.
-
-    ``extends = "<name or path>"`` at the top starts from that scenario: a table
-    (``[start]``, ``[vehicle]``, ...) updates the base's key by key, any other key
-    (``goal``, ``[[circles]]``, ...) replaces it; a relative path is taken from the
-    file's directory.
-    """
-    data = _scenario_data(path_or_name, ())
-    source = data.pop("_source", str(path_or_name))
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ScenarioError(f"{source}: {exc}") from exc
-
-
-def _scenario_data(path_or_name: str | os.PathLike[str], seen: tuple[Path, ...]) -> dict[str, Any]:
-    """The TOML data of a scenario, ``extends`` resolved; ``_source`` names the file."""
-    if isinstance(path_or_name, str) and path_or_name.startswith("gen:"):
-        from damn.sim.generate import generate_scenario  # lazily: it imports this module
-
-        _, kind, seed = [*path_or_name.split(":"), "0"][:3]
-        try:
-            return generate_scenario(kind, int(seed)).model_dump()
-        except ValueError as exc:
-            raise ScenarioError(f"{path_or_name}: {exc}") from exc
-    if isinstance(path_or_name, str) and not (
-        path_or_name.endswith(".toml") or "/" in path_or_name or os.sep in path_or_name
-    ):
-        from damn.scenarios import scenario_path
-
-        path = scenario_path(path_or_name)
-    else:
-        path = Path(path_or_name)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
-    data.setdefault("name", path.stem)
-    base = data.pop("extends", None)
-    if base is not None:
-        if not isinstance(base, str):
-            raise ScenarioError(f"{path}: extends must be a scenario name or path, got {base!r}")
-        if path.resolve() in seen:
-            raise ScenarioError(f"{path}: extends itself (via {[str(p) for p in seen]})")
-        if base.endswith(".toml") or "/" in base:
-            base = str(path.parent / base)
-        merged = _scenario_data(base, (*seen, path.resolve()))
-        merged.pop("_source", None)
-        for key, value in data.items():
-            old = merged.get(key)
-            merged[key] = (
-                {**old, **value} if isinstance(old, dict) and isinstance(value, dict) else value
-            )
-        data = merged
-    data["_source"] = str(path)
-    return data
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        return repr(v)
-    if isinstance(v, str):
-        # JSON string escapes are a subset of TOML basic-string escapes.
-        import json
-
-        return json.dumps(v, ensure_ascii=False)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def scenario_to_toml(scenario: Scenario) -> str:
-    """Serialize ``scenario`` to TOML text that :func:`load_scenario` reads back equal."""
-    data = scenario.model_dump()
-    lines: list[str] = []
-    tables = ("start", "vehicle", "sensor", "road")
-    arrays = ("circles", "polygons")
-    for key, value in data.items():
-        if key not in tables and key not in arrays:
-            lines.append(f"{key} = {_toml_value(value)}")
-    for key in tables:
-        if data[key] is None:
-            continue
-        lines.append("")
-        lines.append(f"[{key}]")
-        for k, v in data[key].items():
-            lines.append(f"{k} = {_toml_value(v)}")
-    for key in arrays:
-        for item in data[key]:
-            lines.append("")
-            lines.append(f"[[{key}]]")
-            for k, v in item.items():
-                lines.append(f"{k} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
-
-
-def save_scenario(scenario: Scenario, path: str | os.PathLike[str]) -> None:
-    """Write ``scenario`` as a TOML file at ``path`` (see :func:`scenario_to_toml`)."""
-    Path(path).write_text(scenario_to_toml(scenario), encoding="utf-8")

@@ -1,12 +1,14 @@
 """Simulator world dynamics: obstacles, vehicle model, range sensor, stepping, collisions.
 
-This module holds :class:`ObstacleMap`, the sim's :class:`VehicleState` and
-:class:`RangeScan`, :func:`obstacle_points` and :class:`World`. It is pure numpy: no I/O,
-no networking, no asyncio. A simulator process wraps :class:`World` and publishes its state
-and scans on the message bus.
+This module holds :class:`World`, its snapshots :class:`SimState` (the vehicle) and
+:class:`SimScan` (a range scan), and :func:`obstacle_points`. It is pure numpy: no I/O,
+no networking, no asyncio. A simulator process (:mod:`damn.sim.node`) wraps
+:class:`World` and publishes what it sees as the wire types
+:class:`damn.messages.VehicleState` and :class:`damn.messages.RangeScan`.
 
-The scenario schema lives in :mod:`damn.sim.scenario` and scenario generation in
-:mod:`damn.sim.generate`; their public names are re-exported here too.
+The obstacles live in :mod:`damn.sim.obstacles`, the scenario schema in
+:mod:`damn.sim.scenario`, scenario files in :mod:`damn.sim.files` and scenario
+generation in :mod:`damn.sim.generate`; their public names are re-exported here too.
 
 Frames and units
 ----------------
@@ -20,28 +22,23 @@ Frames and units
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Final
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from damn.geometry import beam_angles, scan_points, wrap_angle
+from damn.sim.files import ScenarioError, load_scenario, save_scenario, scenario_to_toml
 from damn.sim.generate import SCENARIO_KINDS, ScenarioKind, free_path_exists, generate_scenario
+from damn.sim.obstacles import CircleObstacle, ObstacleMap, PolygonObstacle
 from damn.sim.scenario import (
-    CircleObstacle,
-    PolygonObstacle,
     Pose,
     Road,
     RoadProjection,
     Scenario,
-    ScenarioError,
     SensorParams,
     VehicleParams,
-    load_scenario,
-    save_scenario,
-    scenario_to_toml,
 )
 
 __all__ = [
@@ -50,15 +47,15 @@ __all__ = [
     "ObstacleMap",
     "PolygonObstacle",
     "Pose",
-    "RangeScan",
     "Road",
     "RoadProjection",
     "Scenario",
     "ScenarioError",
     "ScenarioKind",
     "SensorParams",
+    "SimScan",
+    "SimState",
     "VehicleParams",
-    "VehicleState",
     "World",
     "free_path_exists",
     "generate_scenario",
@@ -70,192 +67,12 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-_EPS: Final[float] = 1e-12
-
-
-# =============================================================================== geometry
-
-
-class ObstacleMap:
-    """Precomputed obstacle geometry for fast signed-distance queries and ray casting.
-
-    Build once per scenario (``ObstacleMap.from_scenario``); all queries are in the world
-    frame (m). Signed distance is the distance from a point to the nearest obstacle
-    surface, negative inside an obstacle (or outside the arena when the bounds are walls),
-    ``inf`` when there is nothing at all.
-    """
-
-    def __init__(
-        self,
-        circles: Sequence[CircleObstacle] = (),
-        polygons: Sequence[PolygonObstacle] = (),
-        walls: tuple[float, float, float, float] | None = None,
-    ) -> None:
-        """``walls`` is an optional solid arena boundary ``(xmin, ymin, xmax, ymax)`` (m)."""
-        # Circles: centre (m) and radius (m).
-        self._cx = np.array([c.x for c in circles], dtype=np.float64)
-        self._cy = np.array([c.y for c in circles], dtype=np.float64)
-        self._cr = np.array([c.radius for c in circles], dtype=np.float64)
-        self._cr2 = self._cr * self._cr
-        # Polygon edges: start point a (m), edge vector e = b - a (m), grouped by polygon.
-        ax: list[float] = []
-        ay: list[float] = []
-        bx: list[float] = []
-        by: list[float] = []
-        starts: list[int] = []
-        for p in polygons:
-            starts.append(len(ax))
-            n = len(p.points)
-            for i in range(n):
-                ax.append(p.points[i][0])
-                ay.append(p.points[i][1])
-                bx.append(p.points[(i + 1) % n][0])
-                by.append(p.points[(i + 1) % n][1])
-        self._pax = np.array(ax, dtype=np.float64)
-        self._pay = np.array(ay, dtype=np.float64)
-        self._pex = np.array(bx, dtype=np.float64) - self._pax
-        self._pey = np.array(by, dtype=np.float64) - self._pay
-        self._pby = np.array(by, dtype=np.float64)
-        len2 = self._pex * self._pex + self._pey * self._pey  # (m^2)
-        # 1/len^2 (1/m^2), 0 for zero-length edges (repeated vertices) so t clamps to 0.
-        self._pinv_len2 = np.where(len2 > 0.0, 1.0 / np.where(len2 > 0.0, len2, 1.0), 0.0)
-        # x-slope (dx/dy) used by the even-odd crossing test; unused (0) for horizontal edges.
-        self._pdxdy = np.where(
-            self._pey != 0.0, self._pex / np.where(self._pey != 0.0, self._pey, 1.0), 0.0
-        )
-        self._pstarts = np.array(starts, dtype=np.intp)
-        self._walls = walls
-        # Ray-cast segments: polygon edges plus the arena walls.
-        rax, ray, rex, rey = list(ax), list(ay), list(self._pex), list(self._pey)
-        if walls is not None:
-            xmin, ymin, xmax, ymax = walls
-            corners = [(xmin, ymin), (xmax, ymin), (xmax, ymax), (xmin, ymax)]
-            for i in range(4):
-                (x0, y0), (x1, y1) = corners[i], corners[(i + 1) % 4]
-                rax.append(x0)
-                ray.append(y0)
-                rex.append(x1 - x0)
-                rey.append(y1 - y0)
-        self._sax = np.array(rax, dtype=np.float64)
-        self._say = np.array(ray, dtype=np.float64)
-        self._sex = np.array(rex, dtype=np.float64)
-        self._sey = np.array(rey, dtype=np.float64)
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario) -> ObstacleMap:
-        """Geometry of ``scenario``'s circles, polygons and (if walled) bounds."""
-        return cls(
-            scenario.circles,
-            scenario.polygons,
-            scenario.bounds if scenario.bounds_are_walls else None,
-        )
-
-    @property
-    def n_circles(self) -> int:
-        """Number of circle obstacles."""
-        return int(self._cx.size)
-
-    @property
-    def n_polygons(self) -> int:
-        """Number of polygon obstacles."""
-        return int(self._pstarts.size)
-
-    def signed_distance(self, x: float, y: float) -> float:
-        """Signed distance (m) from world point ``(x, y)`` to the nearest obstacle surface."""
-        best = math.inf
-        if self._cx.size:
-            best = float(np.min(np.hypot(self._cx - x, self._cy - y) - self._cr))
-        if self._pstarts.size:
-            px = x - self._pax
-            py = y - self._pay
-            t = (px * self._pex + py * self._pey) * self._pinv_len2
-            np.clip(t, 0.0, 1.0, out=t)
-            dx = px - t * self._pex
-            dy = py - t * self._pey
-            d2 = np.minimum.reduceat(dx * dx + dy * dy, self._pstarts)
-            crossing = ((self._pay > y) != (self._pby > y)) & (
-                x < self._pax + (y - self._pay) * self._pdxdy
-            )
-            inside = np.bitwise_xor.reduceat(crossing, self._pstarts)
-            d = np.sqrt(d2)
-            best = min(best, float(np.min(np.where(inside, -d, d))))
-        if self._walls is not None:
-            xmin, ymin, xmax, ymax = self._walls
-            best = min(best, x - xmin, xmax - x, y - ymin, ymax - y)
-        return best
-
-    def signed_distances(self, xs: ArrayLike, ys: ArrayLike) -> FloatArray:
-        """Vectorized :meth:`signed_distance` for world points ``xs``, ``ys`` (m), any
-        broadcastable shapes; returns an array of that shape."""
-        bx, by = np.broadcast_arrays(
-            np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
-        )
-        shape = bx.shape
-        x = bx.reshape(-1, 1)
-        y = by.reshape(-1, 1)
-        best = np.full(x.shape[0], np.inf)
-        if self._cx.size:
-            best = np.minimum(best, np.min(np.hypot(self._cx - x, self._cy - y) - self._cr, axis=1))
-        if self._pstarts.size:
-            px = x - self._pax
-            py = y - self._pay
-            t = np.clip((px * self._pex + py * self._pey) * self._pinv_len2, 0.0, 1.0)
-            dx = px - t * self._pex
-            dy = py - t * self._pey
-            d = np.sqrt(np.minimum.reduceat(dx * dx + dy * dy, self._pstarts, axis=1))
-            crossing = ((self._pay > y) != (self._pby > y)) & (
-                x < self._pax + (y - self._pay) * self._pdxdy
-            )
-            inside = np.bitwise_xor.reduceat(crossing, self._pstarts, axis=1)
-            best = np.minimum(best, np.min(np.where(inside, -d, d), axis=1))
-        if self._walls is not None:
-            xmin, ymin, xmax, ymax = self._walls
-            xf = x[:, 0]
-            yf = y[:, 0]
-            walls = np.minimum(np.minimum(xf - xmin, xmax - xf), np.minimum(yf - ymin, ymax - yf))
-            best = np.minimum(best, walls)
-        return best.reshape(shape)
-
-    def raycast(self, ox: float, oy: float, angles: FloatArray, max_range: float) -> FloatArray:
-        """Distance (m) along each world-frame ray ``angles`` (rad) from ``(ox, oy)`` to the
-        first obstacle or wall surface, capped at ``max_range`` (m, meaning no return).
-
-        A ray starting inside a circle reports 0.
-        """
-        dx = np.cos(angles)
-        dy = np.sin(angles)
-        best = np.full(angles.shape, np.inf)
-        if self._cx.size:
-            fx = ox - self._cx  # origin relative to centres (m)
-            fy = oy - self._cy
-            c = fx * fx + fy * fy - self._cr2  # > 0 when the origin is outside the circle
-            b = dx[:, None] * fx + dy[:, None] * fy  # (beams, circles)
-            disc = b * b - c
-            hit = disc >= 0.0
-            t1 = -b - np.sqrt(np.where(hit, disc, 0.0))
-            t = np.where(c <= 0.0, 0.0, np.where(hit & (t1 >= 0.0), t1, np.inf))
-            best = np.minimum(best, np.min(t, axis=1))
-        if self._sax.size:
-            qx = self._sax - ox  # segment start relative to the origin (m)
-            qy = self._say - oy
-            den = dx[:, None] * self._sey - dy[:, None] * self._sex  # cross(d, e)
-            num_t = qx * self._sey - qy * self._sex  # cross(q, e)
-            num_s = qx * dy[:, None] - qy * dx[:, None]  # cross(q, d)
-            ok = np.abs(den) > _EPS
-            safe = np.where(ok, den, 1.0)
-            t = num_t / safe
-            s = num_s / safe
-            valid = ok & (t >= 0.0) & (s >= 0.0) & (s <= 1.0)
-            best = np.minimum(best, np.min(np.where(valid, t, np.inf), axis=1))
-        out: FloatArray = np.minimum(best, max_range)
-        return out
-
 
 # =============================================================================== state & scan
 
 
 @dataclass(frozen=True, slots=True)
-class VehicleState:
+class SimState:
     """A snapshot of the simulated vehicle, returned by :meth:`World.step`."""
 
     x: float  # world frame (m)
@@ -267,7 +84,7 @@ class VehicleState:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class RangeScan:
+class SimScan:
     """One planar range scan, taken by :meth:`World.scan`.
 
     Beam ``i`` points at ``angle_min + i * angle_increment`` (rad, vehicle frame, 0 =
@@ -287,7 +104,7 @@ class RangeScan:
         return beam_angles(self.angle_min, self.angle_increment, self.ranges.size)
 
 
-def obstacle_points(scan: RangeScan) -> FloatArray:
+def obstacle_points(scan: SimScan) -> FloatArray:
     """Return the hit points of ``scan`` in the vehicle frame (x forward, y left, m),
     shape ``(N, 2)``, for beams with a return (``range < max_range``)."""
     return scan_points(scan.ranges, scan.angle_min, scan.angle_increment, scan.max_range)
@@ -352,9 +169,9 @@ class World:
     # ------------------------------------------------------------------ read-only views
 
     @property
-    def state(self) -> VehicleState:
+    def state(self) -> SimState:
         """The current vehicle state."""
-        return VehicleState(self._x, self._y, self._theta, self._speed, self._curv, self._t)
+        return SimState(self._x, self._y, self._theta, self._speed, self._curv, self._t)
 
     @property
     def pose(self) -> Pose:
@@ -423,7 +240,7 @@ class World:
 
     # ------------------------------------------------------------------ stepping
 
-    def step(self, dt: float, cmd_curvature: float, cmd_speed: float) -> VehicleState:
+    def step(self, dt: float, cmd_curvature: float, cmd_speed: float) -> SimState:
         """Advance the simulation by ``dt`` (s) under the given commands and return the new state.
 
         ``cmd_curvature`` (1/m) is clipped to ``+-max_curvature`` and ``cmd_speed`` (m/s) to
@@ -515,7 +332,7 @@ class World:
 
     # ------------------------------------------------------------------ sensing
 
-    def scan(self) -> RangeScan:
+    def scan(self) -> SimScan:
         """Take a range scan from the current pose.
 
         Rays are cast analytically against circles and polygon edges (and walls); returns
@@ -530,7 +347,7 @@ class World:
             hit = ranges < sp.max_range
             noise = self.rng.normal(0.0, sp.noise_std, ranges.shape)
             ranges = np.where(hit, np.clip(ranges + noise, 0.0, sp.max_range), ranges)
-        return RangeScan(
+        return SimScan(
             angle_min=sp.angle_min,
             angle_increment=sp.angle_increment,
             ranges=ranges.astype(np.float32),
