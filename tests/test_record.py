@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-import damn.record
+import damn.record.replaying
 from damn.messages import (
     ANY_CODEC,
     ArbiterReport,
@@ -475,7 +475,7 @@ async def test_replay_keeps_relative_timing_divided_by_speed(
     asked: list[float] = []
 
     class FakeAsyncio:
-        """damn.record's view of asyncio: sleeps are noted, not slept."""
+        """damn.record.replaying's view of asyncio: sleeps are noted, not slept."""
 
         def __getattr__(self, name: str) -> Any:
             return getattr(asyncio, name)
@@ -486,7 +486,7 @@ async def test_replay_keeps_relative_timing_divided_by_speed(
                 asked.append(delay)
             await asyncio.sleep(0)
 
-    monkeypatch.setattr(damn.record, "asyncio", FakeAsyncio())
+    monkeypatch.setattr(damn.record.replaying, "asyncio", FakeAsyncio())
     got, stats = await _replayed(path, speed=2.0)
     monkeypatch.undo()
     assert [p for _, p in got] == payloads
