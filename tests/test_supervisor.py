@@ -356,12 +356,12 @@ async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
         swap = asyncio.ensure_future(
             sup.swap("b1", "crash.py:Silent", {}, timeout=60, replace_params=True)
         )
-        await wait_for(lambda: bool(sup._inflight), what="replacement started")
-        (proc,) = sup._inflight
+        await wait_for(lambda: bool(sup.processes.inflight), what="replacement started")
+        (proc,) = sup.processes.inflight
         swap.cancel()
         await asyncio.gather(swap, return_exceptions=True)
         assert proc.returncode is not None
-        assert not sup._inflight
+        assert not sup.processes.inflight
         assert not alive(proc.pid)
         assert sup.children["b1"].state == "running"  # the original stays
     finally:

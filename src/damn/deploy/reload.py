@@ -68,9 +68,9 @@ async def watch_and_swap(sup: Supervisor, interval: float = 0.5) -> None:
             seen[d] = now
             for name, nd in dirs.items():
                 if nd == d:
-                    sup._say(f"source of {name} changed: swapping")
+                    sup.say(f"source of {name} changed: swapping")
                     result = await sup.swap(name, None, None)
-                    sup._say(
+                    sup.say(
                         f"{name} swapped (pid {result['pid']})"
                         if result["ok"]
                         else str(result["error"])
