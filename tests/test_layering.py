@@ -23,6 +23,7 @@ LAYERS: dict[str, int] = {
     "version": 1,
     "scenarios": 1,
     "messages": 2,
+    "control": 2,
     "topics": 2,
     "wiring": 2,
     "settings": 3,

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from damn.control import ArbiterSwapped, BridgeSwapped, Refused, Swap, SwapProof
 from damn.deploy.processes import Child, Processes
 from damn.deploy.readiness import (
     READINESS,
@@ -112,12 +113,9 @@ async def test_a_behavior_is_ready_once_an_arbiter_counts_its_instance() -> None
     assert probe.counted == ["turn"]
     assert probe.env == {}
     proof = probe.failed(me)
-    assert proof == {
-        "cycles": 3,
-        "cycles_without_command": 0,
-        "cycles_without_behavior": 0,
-        "handover_cycle": 3,
-    }
+    assert proof == SwapProof(
+        cycles=3, cycles_without_command=0, cycles_without_behavior=0, handover_cycle=3
+    )
     probe.close()
     assert watch.closed
 
@@ -129,12 +127,9 @@ def test_the_swap_proof_counts_cycles_without_a_command_or_the_behavior() -> Non
         report(3, [entry("avoid", "a:1", "stale")], status="no_valid_votes"),
         report(4, [entry("avoid", "a:2")]),
     ]
-    assert swap_proof("avoid", "a:2", reports) == {
-        "cycles": 3,
-        "cycles_without_command": 1,
-        "cycles_without_behavior": 1,
-        "handover_cycle": 4,
-    }
+    assert swap_proof("avoid", "a:2", reports) == SwapProof(
+        cycles=3, cycles_without_command=1, cycles_without_behavior=1, handover_cycle=4
+    )
 
 
 async def test_an_arbiter_is_ready_once_it_commands_and_the_bridges_follow_it() -> None:
@@ -159,8 +154,16 @@ async def test_an_arbiter_is_ready_once_it_commands_and_the_bridges_follow_it() 
         other,
     ]
     assert await probe.ready(new, me) is None
-    fields, said = await probe.done(new, me)
-    assert fields == {"arbiter": "arbiter", "bridges_following": 1, "watchdog_stops": 0}
+    reply, said = await probe.done(new, me)
+    assert reply == ArbiterSwapped(
+        name="arbiter",
+        pid=11,
+        entry="m:C",
+        params={},
+        arbiter="arbiter",
+        bridges_following=1,
+        watchdog_stops=0,
+    )
     assert said == "swapped arbiter arbiter: now pid 11"
 
 
@@ -184,8 +187,10 @@ async def test_a_bridge_starts_in_standby_and_is_ready_once_handed_over() -> Non
         status("bridge", 31, standby="0", mode="driving", stops_by_watchdog="0")
     ]
     assert await probe.ready(new, me) is None
-    fields, _ = await probe.done(new, me)
-    assert fields == {"mode": "driving", "watchdog_stops": 0}
+    reply, _ = await probe.done(new, me)
+    assert reply == BridgeSwapped(
+        name="bridge", pid=31, entry="m:C", params={}, mode="driving", watchdog_stops=0
+    )
     probe.close()
     assert closed == [True]
 
@@ -207,17 +212,16 @@ async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
     sw = Swapper(procs, Topics("t"), None)
     procs.children["modes"] = child("modes", "mode_manager", 5, entry="damn.modes:ModeManager")
     procs.children["b"] = child("b", "behavior", 6, entry="behaviors.scripted:Bump")
-    r = await sw.swap("nobody", None, None)
-    assert r == {"ok": False, "error": "no process named 'nobody'"}
-    r = await sw.swap("modes", None, None)
-    assert r["ok"] is False
-    assert "is a mode_manager" in r["error"]
-    r = await sw.swap("b", "behaviors.nope:Gone", None)
-    assert r["ok"] is False
-    assert "cannot import" in r["error"]
+    assert await sw.swap(Swap(name="nobody")) == Refused(error="no process named 'nobody'")
+    r = await sw.swap(Swap(name="modes"))
+    assert isinstance(r, Refused)
+    assert "is a mode_manager" in r.error
+    r = await sw.swap(Swap(name="b", entry="behaviors.nope:Gone"))
+    assert isinstance(r, Refused)
+    assert "cannot import" in r.error
     sw.swapping.add("b")
-    r = await sw.swap("b", None, None)
-    assert r["ok"] is False
-    assert "already in progress" in r["error"]
+    r = await sw.swap(Swap(name="b"))
+    assert isinstance(r, Refused)
+    assert "already in progress" in r.error
     assert not procs.inflight
     assert procs.children["b"].proc.pid == 6  # type: ignore[union-attr]

@@ -7,8 +7,8 @@ Layers, bottom to top; a module imports only from layers below it
 1. ``spaces``, ``fusion``, ``geometry``, ``camera``, ``figure3``, ``version``, ``scenarios``, ``extras`` —
    pure numpy: command spaces, fusion math, plane and camera-footprint geometry; the bundled
    scenario files; which optional dependency (extra) a feature needs.
-2. ``messages``, ``topics``, ``wiring`` — msgspec wire types, the key-expression scheme,
-   declared ports.
+2. ``messages``, ``control``, ``topics``, ``wiring`` — msgspec wire types (data and the
+   control plane's requests and replies), the key-expression scheme, declared ports.
 3. ``settings``, ``transport`` — Zenoh settings; bytes on keys: Zenoh, and in-memory.
 4. ``clock``, ``bus``, ``node``, ``group`` — typed pub/sub, the node runtime
    (one node a process, or several in one group process).

@@ -10,13 +10,13 @@ and the failure is logged and reported with the node's name.
 The supervisor drives a group process through its standard streams (local, so it
 works whatever the network does):
 
-- stdin, one JSON object a line: ``{"op": "start", "name": ..., "entry": ...,
-  "params": {...}}`` starts a node, ``{"op": "stop", "name": ...}`` ends one
-  (its ``teardown`` runs; a bridge commands a stop);
-- stdout, one line per event, after :data:`EVENT`: ``{"event": "started",
-  "name": ...}`` once the node is up, ``{"event": "exited", "name": ..., "code":
-  0|1|2, "error": "..."}`` once it ended (0: stopped or ``run`` returned; 1: it
-  failed; 2: it could not reach the bus).
+- stdin, one JSON object a line (:data:`damn.control.GroupRequest`): ``{"op":
+  "start", "name": ..., "entry": ..., "params": {...}}`` starts a node, ``{"op":
+  "stop", "name": ...}`` ends one (its ``teardown`` runs; a bridge commands a stop);
+- stdout, one line per event, after :data:`EVENT` (:data:`damn.control.AnyGroupEvent`):
+  ``{"event": "started", "name": ...}`` once the node is up, ``{"event": "exited",
+  "name": ..., "code": 0|1|2, "error": "..."}`` once it ended (0: stopped or ``run``
+  returned; 1: it failed; 2: it could not reach the bus).
 
 End of stdin, or the supervisor's death (this process reparented), is the
 supervisor lost: every node's :meth:`Node.supervisor_lost` runs (bridges first),
@@ -27,13 +27,26 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import os
 import sys
 from typing import Any, TextIO
 
 from damn.clock import SimClock
+from damn.control import (
+    GROUP,
+    START_ATTEMPT,
+    AnyGroupEvent,
+    ControlError,
+    Dispatch,
+    GroupRequest,
+    NodeExited,
+    NodeStarted,
+    StartAttempt,
+    StartNode,
+    StopNode,
+    encode,
+)
 from damn.node import (
     ENV_SUPERVISOR_PID,
     Node,
@@ -69,9 +82,13 @@ class Group:
         self.events = events if events is not None else sys.stdout
         self.nodes: dict[str, Node] = {}
         self.tasks: dict[str, asyncio.Task[None]] = {}
+        self._requests: Dispatch[GroupRequest, asyncio.Task[None] | None] = Dispatch(
+            GROUP, {StartNode: self._start_node, StopNode: self._stop_node}
+        )
 
-    def emit(self, event: str, name: str, **fields: Any) -> None:
-        line = json.dumps({"event": event, "name": name, **fields})
+    def emit(self, event: AnyGroupEvent) -> None:
+        """Write one event line for the supervisor (after :data:`EVENT`)."""
+        line = encode(event).decode()
         try:
             self.events.write(f"{EVENT}{line}\n")
             self.events.flush()
@@ -82,13 +99,13 @@ class Group:
         """Start node ``name`` of class ``entry``; False (and an ``exited`` event) if it
         cannot be made or one of that name runs already."""
         if name in self.tasks:
-            self.emit("exited", name, code=1, error=f"{name!r} runs already in this group")
+            self.emit(NodeExited(name=name, code=1, error=f"{name!r} runs already in this group"))
             return False
         try:
             node = make_node(entry, name, params or {})
         except Exception as e:  # a bad entry or parameters end this node, not the group
             log.error("%s: cannot start %r: %s", self.name, name, e)
-            self.emit("exited", name, code=1, error=str(e))
+            self.emit(NodeExited(name=name, code=1, error=str(e)))
             return False
         self.nodes[name] = node
         self.tasks[name] = asyncio.get_running_loop().create_task(
@@ -114,11 +131,11 @@ class Group:
             up.cancel()
             self.tasks.pop(node.name, None)
             self.nodes.pop(node.name, None)
-            self.emit("exited", node.name, code=code, error=error)
+            self.emit(NodeExited(name=node.name, code=code, error=error))
 
     async def _announce(self, node: Node) -> None:
         await node.up.wait()
-        self.emit("started", node.name, role=node.role)
+        self.emit(NodeStarted(name=node.name, role=node.role))
 
     async def stop(self, name: str) -> None:
         """End node ``name`` (its teardown runs) and wait until it has."""
@@ -144,27 +161,26 @@ class Group:
                 node.supervisor_lost()
 
     def request(self, line: str) -> asyncio.Task[None] | None:
-        """Carry out one stdin request line; a bad one is logged and changes nothing."""
+        """Carry out one stdin request line (:data:`~damn.control.GroupRequest`); a bad
+        one is logged and changes nothing, and a bad start request whose name can be
+        read ends that node (an ``exited`` event), so the supervisor does not wait."""
         try:
-            req = json.loads(line)
-            op = req["op"]
-            name = str(req["name"])
-        except (ValueError, KeyError, TypeError) as e:
+            return self._requests(line)
+        except ControlError as e:
             log.error("%s: bad request %r: %s", self.name, line[:200], e)
+        try:
+            attempt = START_ATTEMPT.decode(line)
+        except ControlError:
             return None
-        if op == "start":
-            entry = req.get("entry")
-            params = req.get("params") or {}
-            if not isinstance(entry, str) or not isinstance(params, dict):
-                log.error("%s: bad start request for %r", self.name, name)
-                self.emit("exited", name, code=1, error="bad start request")
-                return None
-            self.start(name, entry, params)
-            return None
-        if op == "stop":
-            return asyncio.get_running_loop().create_task(self.stop(name))
-        log.error("%s: unknown op %r", self.name, op)
+        if isinstance(attempt, StartAttempt):
+            self.emit(NodeExited(name=attempt.name, code=1, error="bad start request"))
         return None
+
+    def _start_node(self, req: StartNode) -> None:
+        self.start(req.name, req.entry, req.params or {})
+
+    def _stop_node(self, req: StopNode) -> asyncio.Task[None]:
+        return asyncio.get_running_loop().create_task(self.stop(req.name))
 
 
 async def _stdin_lines() -> asyncio.StreamReader:

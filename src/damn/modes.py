@@ -17,14 +17,13 @@ sure behaviors with mutually exclusive goals never act at once.
   every change and once a second, answers queries on the same keys (an arbiter
   asks when it starts, so a restarted arbiter uses the current mode), follows
   :class:`~damn.messages.ModeEvent` on ``event``, and takes operator requests
-  on ``damn/<ns>/modes/ctl`` (JSON: ``{"op": "set_mode", "mode": M}``,
-  ``{"op": "set_weight", "arbiter": A, "behavior": B, "value": W}``,
-  ``{"op": "show"}``).
+  on ``damn/<ns>/modes/ctl`` (:data:`damn.control.ModeRequest`, JSON:
+  ``{"op": "set_mode", "mode": M}``, ``{"op": "set_weight", "arbiter": A,
+  "behavior": B, "value": W}``, ``{"op": "show"}``).
 """
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections import deque
@@ -33,6 +32,17 @@ from typing import Any, ClassVar
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from damn.bus import Publisher
+from damn.control import (
+    MODES,
+    Dispatch,
+    ModeRequest,
+    ModeTables,
+    Refused,
+    SetMode,
+    SetWeight,
+    ShowModes,
+)
+from damn.control import encode as encode_control
 from damn.messages import (
     ModeEvent,
     ModeState,
@@ -274,6 +284,9 @@ class ModeManager(Node):
         self.transitions = 0
         self.watch = Watch(self.spec)
         self.watching = bool(self.spec.zones) or self.spec.recovery is not None
+        self._requests: Dispatch[ModeRequest, None] = Dispatch(
+            MODES, {ShowModes: self._show, SetMode: self._set_mode, SetWeight: self._set_weight}
+        )
         problems = exclusive_violations(self.spec, weight_tables(self.spec, self.mode))
         if problems:
             raise ValueError(f"mode {self.mode!r} breaks an exclusive group: {problems}")
@@ -372,24 +385,25 @@ class ModeManager(Node):
         self.publish()
 
     def _control(self, _key: str, payload: bytes) -> bytes:
+        """The reply to one operator request (:data:`~damn.control.ModeRequest`): the
+        mode and tables after it, or :class:`~damn.control.Refused` (nothing changed)."""
         try:
-            req = json.loads(payload or b"{}")
-            op = req.get("op", "show")
-            if op == "set_mode":
-                self.set_mode(str(req["mode"]), "operator")
-            elif op == "set_weight":
-                self.set_weight(str(req["arbiter"]), str(req["behavior"]), float(req["value"]))
-            elif op != "show":
-                raise ValueError(f"unknown op {op!r}")
-            out: dict[str, Any] = {
-                "ok": True,
-                "mode": self.mode,
-                "version": self.version,
-                "tables": self.tables(),
-            }
-        except (ValueError, KeyError, TypeError) as e:
-            out = {"ok": False, "error": str(e)}
-        return json.dumps(out).encode()
+            self._requests(payload)
+            reply: ModeTables | Refused = ModeTables(
+                mode=self.mode, version=self.version, tables=self.tables()
+            )
+        except (ValueError, KeyError, TypeError) as e:  # ControlError is a ValueError
+            reply = Refused(error=str(e))
+        return encode_control(reply)
+
+    def _show(self, _req: ShowModes) -> None:
+        pass
+
+    def _set_mode(self, req: SetMode) -> None:
+        self.set_mode(req.mode, "operator")
+
+    def _set_weight(self, req: SetWeight) -> None:
+        self.set_weight(req.arbiter, req.behavior, req.value)
 
     async def run(self) -> None:
         self.publish()

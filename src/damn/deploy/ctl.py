@@ -1,10 +1,12 @@
 """The supervisor's control queryable and its client (layer 6).
 
-A host's supervisor answers queries on ``damn/<ns>/agent/<host>/ctl`` with JSON
-(``{"op": "ps" | "time" | "stop" | "start" | "swap" | "logs" | "down", ...}``);
-``damn ps``, ``damn stop``, ``damn swap`` and friends are clients of it
-(:func:`control`), ``damn top`` and ``damn doctor`` too. A request that cannot be
-carried out gets ``{"ok": false, "error": ...}`` and changes nothing.
+A host's supervisor answers queries on ``damn/<ns>/agent/<host>/ctl``: one JSON
+request (:data:`damn.control.SupervisorRequest`, tagged by ``op``: ``ps``,
+``time``, ``stop``, ``start``, ``swap``, ``logs``, ``down``), one JSON reply
+(tagged by ``reply``, with ``ok``). ``damn ps``, ``damn stop``, ``damn swap`` and
+friends are clients of it (:func:`control`), ``damn top`` and ``damn doctor`` too.
+A request that cannot be carried out (malformed, an unknown process, a failing
+handler) gets :class:`~damn.control.Refused` and changes nothing.
 """
 
 from __future__ import annotations
@@ -12,9 +14,35 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections.abc import Awaitable, Mapping
 from typing import Any, Protocol
 
+from damn.control import (
+    SUPERVISOR,
+    Clock,
+    ControlError,
+    Dispatch,
+    Down,
+    Logs,
+    LogTail,
+    ProcessTable,
+    Ps,
+    PsRow,
+    Refused,
+    Reply,
+    Request,
+    Start,
+    Started,
+    Stop,
+    Stopped,
+    Stopping,
+    SupervisorRequest,
+    Swap,
+    Time,
+    encode,
+)
 from damn.deploy.processes import Child, tail
+from damn.deploy.swap import Swapper
 from damn.settings import ZenohSettings
 from damn.topics import Topics
 from damn.transport import open_zenoh
@@ -32,83 +60,90 @@ class Controlled(Protocol):
     def host(self) -> str: ...
     @property
     def children(self) -> dict[str, Child]: ...
-    def ps(self) -> list[dict[str, Any]]: ...
+    def ps_rows(self) -> list[PsRow]: ...
     def add_child(self, name: str) -> Child: ...
     async def start_child(self, name: str) -> Child: ...
     async def stop_child(self, name: str) -> int | None: ...
-    async def swap(
-        self,
-        name: str,
-        entry: str | None,
-        params: dict[str, Any] | None,
-        timeout: float = 20.0,
-        *,
-        replace_params: bool = False,
-    ) -> dict[str, Any]: ...
+    @property
+    def swapper(self) -> Swapper: ...
     def request_stop(self) -> None: ...
 
 
 class ControlServer:
-    """Answers one host's control queries (:meth:`answer` is the queryable's handler)."""
+    """Answers one host's control queries (:meth:`answer` is the queryable's handler):
+    one handler per request type of :data:`damn.control.SupervisorRequest`."""
 
     def __init__(self, sup: Controlled) -> None:
         self.sup = sup
+        self.dispatch: Dispatch[SupervisorRequest, Awaitable[Reply]] = Dispatch(
+            SUPERVISOR,
+            {
+                Ps: self.ps,
+                Time: self.time,
+                Stop: self.stop,
+                Start: self.start,
+                Swap: self.swap,
+                Logs: self.logs,
+                Down: self.down,
+            },
+        )
 
     async def answer(self, _key: str, payload: bytes) -> bytes:
-        sup = self.sup
+        """The reply to one request; a request that cannot be carried out gets
+        :class:`~damn.control.Refused` and changes nothing."""
         try:
-            req = json.loads(payload or b"{}")
-            op = req.get("op", "ps")
-            if op == "ps":
-                out: Any = {"ok": True, "rows": sup.ps()}
-            elif op == "time":  # `damn doctor`: this host's clock
-                out = {"ok": True, "host": sup.host, "time_ns": time.time_ns()}
-            elif op == "stop":
-                code = await sup.stop_child(req["name"])
-                out = {"ok": True, "exit_code": code}
-            elif op == "start":
-                name = req["name"]
-                if name not in sup.children:
-                    sup.add_child(name)
-                child = await sup.start_child(name)
-                out = {"ok": True, "pid": child.pid}
-            elif op == "swap":
-                out = await sup.swap(
-                    req["name"],
-                    req.get("entry"),
-                    req.get("params"),
-                    float(req.get("timeout", 20.0)),
-                    replace_params=bool(req.get("replace_params", False)),
-                )
-            elif op == "logs":
-                child = sup.children[req["name"]]
-                out = {
-                    "ok": True,
-                    "path": str(child.log_path),
-                    "text": tail(child.log_path, int(req.get("lines", 100))),
-                }
-            elif op == "down":
-                asyncio.get_running_loop().call_soon(sup.request_stop)
-                out = {"ok": True}
-            else:
-                out = {"ok": False, "error": f"unknown op {op!r}"}
+            reply = await self.dispatch(payload)
+        except ControlError as e:
+            reply = Refused(error=str(e))
         except KeyError as e:
-            out = {"ok": False, "error": f"unknown process {e}"}
+            reply = Refused(error=f"unknown process {e}")
         except Exception as e:  # a bad request must never take the supervisor down
-            out = {"ok": False, "error": f"{type(e).__name__}: {e}"}
-        return json.dumps(out).encode()
+            reply = Refused(error=f"{type(e).__name__}: {e}")
+        return encode(reply)
+
+    async def ps(self, _req: Ps) -> Reply:
+        return ProcessTable(rows=self.sup.ps_rows())
+
+    async def time(self, _req: Time) -> Reply:  # `damn doctor`: this host's clock
+        return Clock(host=self.sup.host, time_ns=time.time_ns())
+
+    async def stop(self, req: Stop) -> Reply:
+        return Stopped(exit_code=await self.sup.stop_child(req.name))
+
+    async def start(self, req: Start) -> Reply:
+        if req.name not in self.sup.children:
+            self.sup.add_child(req.name)
+        child = await self.sup.start_child(req.name)
+        return Started(pid=child.pid)
+
+    async def swap(self, req: Swap) -> Reply:
+        return await self.sup.swapper.swap(req)
+
+    async def logs(self, req: Logs) -> Reply:
+        child = self.sup.children[req.name]
+        return LogTail(path=str(child.log_path), text=tail(child.log_path, req.lines))
+
+    async def down(self, _req: Down) -> Reply:
+        asyncio.get_running_loop().call_soon(self.sup.request_stop)
+        return Stopping()
 
 
 async def control(
-    settings: ZenohSettings, ns: str, host: str, request: dict[str, Any], timeout: float = 30.0
+    settings: ZenohSettings,
+    ns: str,
+    host: str,
+    request: Mapping[str, Any] | Request,
+    timeout: float = 30.0,
 ) -> dict[str, Any]:
-    """Send one control request to the supervisor of ``host``; raise if nobody answers."""
+    """Send one control request (a :class:`~damn.control.Request`, or its JSON object)
+    to the supervisor of ``host``; its reply as a JSON object. Raise if nobody answers."""
+    payload = encode(request) if isinstance(request, Request) else json.dumps(request).encode()
     transport = open_zenoh(settings)
     try:
         key = ctl_key(Topics(ns), host)
         replies: list[tuple[str, bytes]] = []
         for _ in range(10):
-            replies = await transport.query(key, json.dumps(request).encode(), timeout=timeout)
+            replies = await transport.query(key, payload, timeout=timeout)
             if replies:
                 break
             await asyncio.sleep(0.2)

@@ -28,8 +28,17 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
+from damn.control import (
+    GROUP_EVENTS,
+    ControlError,
+    GroupRequest,
+    NodeExited,
+    StartNode,
+    StopNode,
+    encode,
+)
 from damn.deploy.spec import ProcessSpec
 from damn.group import EVENT
 
@@ -71,20 +80,21 @@ class GroupProc:
     readers: list[asyncio.Task[None]] = field(default_factory=list)
 
     def event(self, line: str) -> None:
-        """One event line of the group process (``exited``: that node ended)."""
+        """One event line of the group process (:class:`~damn.control.NodeExited`: that
+        node ended); a line that is no event is ignored."""
         try:
-            ev = json.loads(line)
-            kind, name = ev["event"], ev["name"]
-        except (ValueError, KeyError, TypeError):
+            ev = GROUP_EVENTS.decode(line)
+        except ControlError:
             return
-        if kind == "exited" and name in self.members:
-            self.members.pop(name).ended(int(ev.get("code", 1)))
+        if isinstance(ev, NodeExited) and ev.name in self.members:
+            self.members.pop(ev.name).ended(ev.code)
 
-    def send(self, request: dict[str, Any]) -> bool:
+    def send(self, request: GroupRequest) -> bool:
+        """Write one request line to the group's stdin; False if it is gone."""
         stdin = self.proc.stdin
         if stdin is None or stdin.is_closing() or self.proc.returncode is not None:
             return False
-        stdin.write((json.dumps(request) + "\n").encode())
+        stdin.write(encode(request) + b"\n")
         return True
 
     def lost(self, code: int) -> None:
@@ -211,9 +221,7 @@ class Processes:
             group = await self._group(spec.group)
             member = MemberProc(group, spec.name)
             group.members[spec.name] = member
-            sent = group.send(
-                {"op": "start", "name": spec.name, "entry": spec.entry, "params": spec.params}
-            )
+            sent = group.send(StartNode(name=spec.name, entry=spec.entry, params=spec.params))
             if not sent:
                 group.members.pop(spec.name, None)
                 member.ended(group.proc.returncode or 1)
@@ -287,7 +295,7 @@ class Processes:
     async def _stop_member(self, member: MemberProc, grace: float) -> int:
         """End one node of a group (its teardown runs in the group process); a node
         that does not end within ``grace`` takes its group down with it."""
-        if member.returncode is None and member.group.send({"op": "stop", "name": member.name}):
+        if member.returncode is None and member.group.send(StopNode(name=member.name)):
             try:
                 return await asyncio.wait_for(member.wait(), grace)
             except TimeoutError:

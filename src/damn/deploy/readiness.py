@@ -27,9 +27,16 @@ import asyncio
 import socket
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any, Protocol
+from typing import Protocol
 
 from damn.bus import Bus, Subscription
+from damn.control import (
+    AnySwapped,
+    ArbiterSwapped,
+    BehaviorSwapped,
+    BridgeSwapped,
+    SwapProof,
+)
 from damn.deploy.processes import Child
 from damn.gate import ENV_STANDBY
 from damn.messages import ArbiterReport, Handover, NodeStatus
@@ -62,12 +69,12 @@ class Readiness(Protocol):
         """None once ``new`` (instance ``host:pid``) works, else what it still waits for."""
         ...
 
-    async def done(self, new: Child, instance: str) -> tuple[dict[str, Any], str]:
-        """After the handover: the reply's role-specific fields and what to say."""
+    async def done(self, new: Child, instance: str) -> tuple[AnySwapped, str]:
+        """After the handover: the reply (``new`` runs ``new.spec``) and what to say."""
         ...
 
-    def failed(self, instance: str) -> dict[str, Any]:
-        """The reply's role-specific fields when the replacement did not get ready."""
+    def failed(self, instance: str) -> SwapProof | None:
+        """What the reply adds when the replacement did not get ready."""
         ...
 
     def close(self) -> None:
@@ -75,7 +82,7 @@ class Readiness(Protocol):
         ...
 
 
-def swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> dict[str, Any]:
+def swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> SwapProof:
     """From the reports seen during a swap, of the arbiters that know ``name``: how many
     cycles, how many without a command or without ``name`` counted, and the cycle at
     which ``instance`` (the new process) was first counted."""
@@ -91,14 +98,14 @@ def swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> dict[s
         ),
         None,
     )
-    return {
-        "cycles": len(mine),
-        "cycles_without_command": sum(1 for r in mine if r.status != "ok"),
-        "cycles_without_behavior": sum(
+    return SwapProof(
+        cycles=len(mine),
+        cycles_without_command=sum(1 for r in mine if r.status != "ok"),
+        cycles_without_behavior=sum(
             1 for r in mine if not any(b.name == name and b.status == "valid" for b in r.behaviors)
         ),
-        "handover_cycle": handover,
-    }
+        handover_cycle=handover,
+    )
 
 
 class CountedByArbiter:
@@ -138,7 +145,7 @@ class CountedByArbiter:
             f"reports showed {sorted(self.seen) or 'nothing'})"
         )
 
-    async def done(self, new: Child, instance: str) -> tuple[dict[str, Any], str]:
+    async def done(self, new: Child, instance: str) -> tuple[AnySwapped, str]:
         # A few more cycles: the old process's departure must not leave the behavior out.
         loop = asyncio.get_running_loop()
         after = loop.time() + self.tail_s
@@ -148,10 +155,21 @@ class CountedByArbiter:
             self.reports += got
             tail_cycles += len(got)
             await asyncio.sleep(self.poll_s)
-        fields = {"arbiter": self.counted[0], **swap_proof(self.name, instance, self.reports)}
-        return fields, f"swapped {self.name}: now pid {new.pid}, counted by {self.counted[0]}"
+        proof = swap_proof(self.name, instance, self.reports)
+        reply = BehaviorSwapped(
+            name=self.name,
+            pid=new.pid,
+            entry=new.spec.entry,
+            params=new.spec.params,
+            arbiter=self.counted[0],
+            cycles=proof.cycles,
+            cycles_without_command=proof.cycles_without_command,
+            cycles_without_behavior=proof.cycles_without_behavior,
+            handover_cycle=proof.handover_cycle,
+        )
+        return reply, f"swapped {self.name}: now pid {new.pid}, counted by {self.counted[0]}"
 
-    def failed(self, instance: str) -> dict[str, Any]:
+    def failed(self, instance: str) -> SwapProof | None:
         self.reports += [rep for _, rep in self.watch.drain()]
         return swap_proof(self.name, instance, self.reports)
 
@@ -199,7 +217,7 @@ class FollowedByBridges:
             return None
         return f"the new arbiter published {commands} commands and the bridges did not follow it"
 
-    async def done(self, new: Child, instance: str) -> tuple[dict[str, Any], str]:
+    async def done(self, new: Child, instance: str) -> tuple[AnySwapped, str]:
         after = {b.pid: b for b in await self.bridges()}
         stops = sum(
             int(after[p].info.get("stops_by_watchdog", "0"))
@@ -207,15 +225,19 @@ class FollowedByBridges:
             for p in after
             if p in self.before
         )
-        fields = {
-            "arbiter": self.name,
-            "bridges_following": len(self.followers),
-            "watchdog_stops": stops,
-        }
-        return fields, f"swapped arbiter {self.name}: now pid {new.pid}"
+        reply = ArbiterSwapped(
+            name=self.name,
+            pid=new.pid,
+            entry=new.spec.entry,
+            params=new.spec.params,
+            arbiter=self.name,
+            bridges_following=len(self.followers),
+            watchdog_stops=stops,
+        )
+        return reply, f"swapped arbiter {self.name}: now pid {new.pid}"
 
-    def failed(self, instance: str) -> dict[str, Any]:
-        return {}
+    def failed(self, instance: str) -> SwapProof | None:
+        return None
 
     def close(self) -> None:
         pass
@@ -277,16 +299,20 @@ class HandedOver:
             f"commands {info.get('commands')}, states {info.get('states')})"
         )
 
-    async def done(self, new: Child, instance: str) -> tuple[dict[str, Any], str]:
+    async def done(self, new: Child, instance: str) -> tuple[AnySwapped, str]:
         after = await self.status_of(new.pid)
-        fields = {
-            "mode": after.get("mode"),
-            "watchdog_stops": int(after.get("stops_by_watchdog", "0")),
-        }
-        return fields, f"swapped bridge {self.name}: now pid {new.pid}"
+        reply = BridgeSwapped(
+            name=self.name,
+            pid=new.pid,
+            entry=new.spec.entry,
+            params=new.spec.params,
+            mode=after.get("mode"),
+            watchdog_stops=int(after.get("stops_by_watchdog", "0")),
+        )
+        return reply, f"swapped bridge {self.name}: now pid {new.pid}"
 
-    def failed(self, instance: str) -> dict[str, Any]:
-        return {}
+    def failed(self, instance: str) -> SwapProof | None:
+        return None
 
     def close(self) -> None:
         self._close()

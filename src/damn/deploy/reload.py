@@ -14,6 +14,7 @@ import asyncio
 import importlib.util
 from pathlib import Path
 
+from damn.control import Swap, Swapped
 from damn.deploy.supervisor import Supervisor
 
 
@@ -69,9 +70,9 @@ async def watch_and_swap(sup: Supervisor, interval: float = 0.5) -> None:
             for name, nd in dirs.items():
                 if nd == d:
                     sup.say(f"source of {name} changed: swapping")
-                    result = await sup.swap(name, None, None)
+                    result = await sup.swapper.swap(Swap(name=name))
                     sup.say(
-                        f"{name} swapped (pid {result['pid']})"
-                        if result["ok"]
-                        else str(result["error"])
+                        f"{name} swapped (pid {result.pid})"
+                        if isinstance(result, Swapped)
+                        else result.error
                     )

@@ -31,7 +31,10 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+import msgspec
+
 from damn.bus import Bus
+from damn.control import PsRow, Swap
 from damn.deploy import router
 from damn.deploy.ctl import ControlServer, control, ctl_key, format_ps
 from damn.deploy.links import ROUTER_WAIT_S, HostLinks, free_port
@@ -312,27 +315,30 @@ class Supervisor:
             else:
                 self.say(f"e-stop released by {msg.source}")
 
-    def ps(self) -> list[dict[str, Any]]:
+    def ps_rows(self) -> list[PsRow]:
         """One row per process: role, name, host, pid, uptime, restarts, state, vote age."""
         now = time.monotonic()
-        rows = []
-        for child in self.children.values():
-            rows.append(
-                {
-                    "name": child.spec.name,
-                    "role": child.role,
-                    "host": self.host,
-                    "pid": child.pid,
-                    "state": child.state,
-                    "uptime_s": round(now - child.started, 1) if child.pid else None,
-                    "restarts": child.restarts_total,
-                    "exit_code": child.exit_code,
-                    "last_vote_age_s": self.vote_ages.get(child.spec.name),
-                    "health": self.health.get(child.spec.name, "-") if child.pid else "-",
-                    "log": str(child.log_path) if child.log_path else None,
-                    "group": child.spec.group,
-                }
+        return [
+            PsRow(
+                name=child.spec.name,
+                role=child.role,
+                host=self.host,
+                pid=child.pid,
+                state=child.state,
+                uptime_s=round(now - child.started, 1) if child.pid else None,
+                restarts=child.restarts_total,
+                exit_code=child.exit_code,
+                last_vote_age_s=self.vote_ages.get(child.spec.name),
+                health=self.health.get(child.spec.name, "-") if child.pid else "-",
+                log=str(child.log_path) if child.log_path else None,
+                group=child.spec.group,
             )
+            for child in self.children.values()
+        ]
+
+    def ps(self) -> list[dict[str, Any]]:
+        """:meth:`ps_rows` as the JSON objects ``damn ps --json`` prints."""
+        rows: list[dict[str, Any]] = msgspec.to_builtins(self.ps_rows())
         return rows
 
     async def print_status_every(self, seconds: float, out: TextIO | None = None) -> None:
@@ -352,11 +358,17 @@ class Supervisor:
         replace_params: bool = False,
     ) -> dict[str, Any]:
         """Replace ``name`` atomically: start the new process under the same name, wait
-        until it works (its role's readiness probe, :mod:`damn.deploy.swap`), then
+        until it works (its role's readiness probe, :mod:`damn.deploy.readiness`), then
         retire the old one; a new one not ready within ``timeout`` is ended and the
         old one stays. ``params`` are merged into the running ones
-        (``replace_params``: they replace them all). One swap per name at a time."""
-        return await self.swapper.swap(name, entry, params, timeout, replace_params=replace_params)
+        (``replace_params``: they replace them all). One swap per name at a time.
+        The reply (:data:`~damn.control.SwapReply`) as the JSON object ``damn swap
+        --json`` prints; :attr:`swapper` gives it typed."""
+        req = Swap(
+            name=name, entry=entry, params=params, timeout=timeout, replace_params=replace_params
+        )
+        out: dict[str, Any] = msgspec.to_builtins(await self.swapper.swap(req))
+        return out
 
     async def wait(self) -> None:
         """Until ``damn down`` (or :meth:`request_stop`)."""

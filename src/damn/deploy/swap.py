@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from damn.bus import Bus
+from damn.control import Refused, Swap, SwapFailed, SwapReply
 from damn.deploy.processes import Child, Processes, tail
 from damn.deploy.readiness import READINESS, Readiness
 from damn.deploy.spec import ProcessSpec
@@ -67,56 +68,39 @@ class Swapper:
             f"{self.topics.prefix}/node/bridge/*", NodeStatus, timeout=1.0
         )
 
-    async def swap(
-        self,
-        name: str,
-        entry: str | None,
-        params: dict[str, Any] | None,
-        timeout: float = 20.0,
-        *,
-        replace_params: bool = False,
-    ) -> dict[str, Any]:
-        """Replace ``name`` atomically (see the module); the reply says how it went.
-        A second swap of a name is refused while one runs."""
-        if name in self.swapping:
-            return {"ok": False, "error": f"a swap of {name!r} is already in progress"}
-        self.swapping.add(name)
+    async def swap(self, req: Swap) -> SwapReply:
+        """Carry out ``req`` (see the module); the reply says how it went. A second
+        swap of a name is refused while one runs."""
+        if req.name in self.swapping:
+            return Refused(error=f"a swap of {req.name!r} is already in progress")
+        self.swapping.add(req.name)
         try:
-            return await self._swap(name, entry, params, timeout, replace_params)
+            return await self._swap(req)
         finally:
-            self.swapping.discard(name)
+            self.swapping.discard(req.name)
 
-    async def _swap(
-        self,
-        name: str,
-        entry: str | None,
-        params: dict[str, Any] | None,
-        timeout: float,
-        replace_params: bool,
-    ) -> dict[str, Any]:
+    async def _swap(self, req: Swap) -> SwapReply:
+        name = req.name
         old = self.procs.children.get(name)
         if old is None:
-            return {"ok": False, "error": f"no process named {name!r}"}
-        spec = replacement_spec(old.spec, entry, params, replace_params)
+            return Refused(error=f"no process named {name!r}")
+        spec = replacement_spec(old.spec, req.entry, req.params, req.replace_params)
         try:
             load_entry(spec.entry, self.root)
         except Exception as e:  # a broken module (SyntaxError...) must not reach a child
-            return {"ok": False, "error": f"{spec.entry}: {type(e).__name__}: {e}"}
+            return Refused(error=f"{spec.entry}: {type(e).__name__}: {e}")
         opener = READINESS.get(old.role)
         if opener is None:
-            return {
-                "ok": False,
-                "error": f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap",
-            }
+            return Refused(error=f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap")
         probe = await opener(self, name, old)
         try:
-            return await self._replace(name, old, spec, timeout, probe)
+            return await self._replace(name, old, spec, req.timeout, probe)
         finally:
             probe.close()
 
     async def _replace(
         self, name: str, old: Child, spec: ProcessSpec, timeout: float, probe: Readiness
-    ) -> dict[str, Any]:
+    ) -> SwapReply:
         """Start ``spec`` beside ``old`` and poll ``probe`` until it holds, then adopt the
         new process and retire the old one; else end the new one, the old one stays."""
         procs = self.procs
@@ -151,24 +135,23 @@ class Swapper:
                 else f"{waiting}, within {timeout:.0f}s"
             )
             error = f"swap of {name!r} failed: {why}; the old one keeps running"
-            return {
-                "ok": False,
-                "error": error,
-                "log": tail(new.log_path, 15),
-                **probe.failed(instance),
-            }
+            log = tail(new.log_path, 15)
+            proof = probe.failed(instance)
+            if proof is None:
+                return SwapFailed(error=error, log=log)
+            return SwapFailed(
+                error=error,
+                log=log,
+                cycles=proof.cycles,
+                cycles_without_command=proof.cycles_without_command,
+                cycles_without_behavior=proof.cycles_without_behavior,
+                handover_cycle=proof.handover_cycle,
+            )
         new.state = "running"
         procs.children[name] = new
         old.wanted = False
         if old.proc is not None:
             await procs.terminate(old.proc)
-        fields, said = await probe.done(new, instance)
+        reply, said = await probe.done(new, instance)
         procs.say(said)
-        return {
-            "ok": True,
-            "name": name,
-            "pid": new.pid,
-            "entry": spec.entry,
-            "params": spec.params,
-            **fields,
-        }
+        return reply
