@@ -26,6 +26,7 @@ LAYERS: dict[str, int] = {
     "scenarios": 1,
     "wire": 2,
     "messages": 2,
+    "control": 2,
     "topics": 2,
     "wiring": 2,
     "settings": 3,

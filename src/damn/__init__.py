@@ -8,8 +8,9 @@ Layers, bottom to top; a module imports only from layers below it
    pure numpy: the registry of command-space kinds, command
    spaces, arc geometry, fusion math, plane and camera-footprint geometry; the bundled
    scenario files; which optional dependency (extra) a feature needs.
-2. ``wire``, ``messages``, ``topics``, ``wiring`` — the message base, its registry and
-   codecs; msgspec wire types; the key-expression scheme; declared ports.
+2. ``wire``, ``messages``, ``control``, ``topics``, ``wiring`` — the message base, its registry
+   and codecs; msgspec wire types (data, and the control plane's requests and replies);
+   the key-expression scheme; declared ports.
 3. ``settings``, ``transport`` — Zenoh settings; bytes on keys: Zenoh, and in-memory.
 4. ``clock``, ``bus``, ``node``, ``group`` — typed pub/sub, the node runtime
    (one node a process, or several in one group process).

@@ -14,6 +14,7 @@ import asyncio
 import importlib.util
 from pathlib import Path
 
+from damn.control import Swap, Swapped
 from damn.deploy.supervisor import Supervisor
 
 
@@ -68,10 +69,10 @@ async def watch_and_swap(sup: Supervisor, interval: float = 0.5) -> None:
             seen[d] = now
             for name, nd in dirs.items():
                 if nd == d:
-                    sup._say(f"source of {name} changed: swapping")
-                    result = await sup.swap(name, None, None)
-                    sup._say(
-                        f"{name} swapped (pid {result['pid']})"
-                        if result["ok"]
-                        else str(result["error"])
+                    sup.say(f"source of {name} changed: swapping")
+                    result = await sup.swapper.swap(Swap(name=name))
+                    sup.say(
+                        f"{name} swapped (pid {result.pid})"
+                        if isinstance(result, Swapped)
+                        else result.error
                     )
