@@ -73,7 +73,10 @@ def smooth_nd(curve: ArrayLike, sigma_bins: float | Sequence[float]) -> NDArray[
         raise ValueError(f"curve must be a non-empty array, got shape {c.shape}")
     out = c
     for axis, s in enumerate(_sigmas(sigma_bins, c.ndim)):
-        out = np.moveaxis(_smooth_axis0(np.moveaxis(out, axis, 0), s), 0, axis)
+        if axis == 0:
+            out = _smooth_axis0(out, s)
+        else:  # the same pass along another axis, on a view with that axis first
+            out = _smooth_axis0(out.swapaxes(0, axis), s).swapaxes(0, axis)
     return np.ascontiguousarray(out, dtype=np.float64)  # a new array: each pass makes one
 
 
@@ -104,14 +107,24 @@ def _vertex_offset(a: float, b: float, c: float) -> float:
 
 def _peak_nd(c: NDArray[np.float64]) -> PeakND:
     """:func:`interpolate_peak_nd` without input checks (for curves finite by construction)."""
-    top = np.argwhere(c == c.max())  # (m, ndim) maxima, in row-major order
-    # Squared distance to the center in half-bins: exact integers, so ties are exact too.
-    d2 = sum((2 * top[:, k] - (n - 1)) ** 2 for k, n in enumerate(c.shape))
-    best = top[int(np.argmin(d2))]  # argmin keeps the first, i.e. lowest flat index, on ties
-    index = tuple(int(i) for i in best)
-    value = float(c[index])
+    shape = c.shape
+    flat = int(c.argmax())  # the first maximum in row-major order
+    value = float(c.flat[flat])
+    if np.count_nonzero(c == value) > 1:  # tied maxima: the one nearest the center
+        top = np.argwhere(c == value)  # (m, ndim), in row-major order
+        # Squared distance to the center in half-bins: exact integers, so ties are exact.
+        d2 = (2 * top[:, 0] - (shape[0] - 1)) ** 2
+        for k in range(1, len(shape)):
+            d2 += (2 * top[:, k] - (shape[k] - 1)) ** 2
+        index = tuple(int(i) for i in top[int(np.argmin(d2))])  # argmin: the first on ties
+    else:
+        rest, idx = flat, []
+        for n in reversed(shape):
+            rest, i = divmod(rest, n)
+            idx.append(i)
+        index = tuple(reversed(idx))
     position = []
-    for k, (i, n) in enumerate(zip(index, c.shape, strict=True)):
+    for k, (i, n) in enumerate(zip(index, shape, strict=True)):
         f = float(i)
         if 0 < i < n - 1:
             below = (*index[:k], i - 1, *index[k + 1 :])
