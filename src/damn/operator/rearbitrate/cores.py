@@ -13,9 +13,7 @@ from typing import Any
 
 from damn.arbiters import ArbiterConfig, DriveCore, SpeedCore, TurnCore
 from damn.arbiters.core import ArbiterCore
-from damn.messages import (
-    DriveCommand,
-)
+from damn.messages import DriveCommand, SpeedVotes, TurnVotes
 from damn.node import load_entry
 from damn.operator.rearbitrate.recorded import Recorded, RecordedReport
 from damn.operator.rearbitrate.results import SPACE_KEYS, STORE_KEYS, Configured, Kind
@@ -33,17 +31,20 @@ class CoreGroup:
     config_source: str
 
 
+BY_VOTE_TYPE: dict[str, Kind] = {TurnVotes.__name__: "turn", SpeedVotes.__name__: "speed"}
+"""For a recording older than the reports' ``core`` field: the core by its votes' type."""
+
+
 def kind_of(name: str, rec: Recorded) -> tuple[Kind | None, str]:
-    """``(turn or speed, "")``, or ``(None, why the arbiter cannot be re-decided)``."""
+    """``(turn or speed, "")``, or ``(None, why the arbiter cannot be re-decided)``: for a
+    recording whose reports do not name their core (made before the field)."""
     types = rec.vote_types.get(name)
     if types:
         t = types.most_common(1)[0][0]
-        if t == "TurnVotes":
-            kind: Kind = "turn"
-        elif t == "SpeedVotes":
-            kind = "speed"
-        else:
-            return None, f"its votes are {t}: only turn, speed and drive cores are re-decided"
+        found = BY_VOTE_TYPE.get(t)
+        if found is None:
+            return None, f"its votes are {t} and its reports name no core"
+        kind: Kind = found
     else:
         rep = next((r.msg for r in rec.reports[name] if r.msg.space is not None), None)
         if rep is None or rep.space is None or rep.space.kind not in ("curvature", "speed"):
