@@ -1,18 +1,20 @@
 """Joint curvature-speed arbitration (MOOS-IvP's joint decision space, on DAMN votes):
-behaviors vote GridVotes over every (curvature, speed) pair, the core fuses them
-(:func:`damn.fusion.fuse2d`) and sends one DriveCommand. Host it as
-``core = "damn.arbiters.joint:JointCore"`` in an arbiter process named ``drive``."""
+behaviors vote GridVotes over every (curvature, speed) pair, the core fuses them (the
+fusion over any space, :class:`~damn.arbiters.space.SpaceCore`) and sends one
+DriveCommand. Host it as ``core = "damn.arbiters.joint:JointCore"`` in an arbiter
+process named ``drive``."""
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
+
 from pydantic import Field
 
-from damn.fusion import fuse2d
-from damn.messages import DriveCommand, GridVotes, Pose2D, pack_f32, space_spec
-from damn.spaces import GridSpace, curvature_space, speed_space
+from damn.messages import DriveCommand, GridVotes, Message, space_spec
+from damn.spaces import GridSpace, Space, curvature_space, speed_space
 
-from .core import ArbiterCore, CoreConfig, Decision
+from .core import CoreConfig
+from .space import SpaceCore
 
 
 class JointConfig(CoreConfig):
@@ -26,25 +28,35 @@ class JointConfig(CoreConfig):
     interpolate: bool = True
 
 
-class JointCore(ArbiterCore):
+class JointCore(SpaceCore):
     """Fuses GridVotes over curvature x speed; publishes a DriveCommand on ``cmd/<name>``."""
 
     vote_type = GridVotes
     command_type = DriveCommand
     config_type = JointConfig
-    replayable = True  # a pure function of the store, the config, the time and the pose
     config: JointConfig
 
-    def __init__(self, name: str, config: JointConfig | dict[str, object] | None = None) -> None:
+    def __init__(self, name: str, config: JointConfig | dict[str, Any] | None = None) -> None:
         super().__init__(name, config)
+
+    def make_space(self) -> Space:
         c = self.config
         self.grid = GridSpace(
             curvature_space(c.curvature_bins, c.max_curvature),
             speed_space(c.speed_bins, c.max_speed),
         )
-        self.axes = [space_spec(self.grid.x), space_spec(self.grid.y)]
+        return Space.of(self.grid)
 
-    def speaks(self, msg: GridVotes) -> bool:
+    def command(self, values: dict[str, float], now_ns: int) -> Message:
+        return DriveCommand(
+            source=self.name,
+            seq=self.seq,
+            stamp_ns=now_ns,
+            curvature=values["curvature"],
+            speed=values["speed"],
+        )
+
+    def speaks(self, msg: GridVotes) -> bool:  # type: ignore[override]
         return [msg.x, msg.y] == self.axes
 
     def accepts(self, space: object) -> str | None:
@@ -52,28 +64,3 @@ class JointCore(ArbiterCore):
             isinstance(space, GridSpace) and [space_spec(space.x), space_spec(space.y)] == self.axes
         )
         return None if mine else f"votes over {space}, not arbiter {self.name!r}'s {self.grid}"
-
-    def decide(self, now_ns: int, pose: Pose2D | None) -> Decision:
-        self.seq += 1
-        entries, valid = self.entries(now_ns, pose)
-        if not valid:
-            rep = self.report(now_ns, "no_valid_votes", behaviors=entries, axes=self.axes)
-            return Decision.single(self.name, None, rep, [])
-        c, names = self.config, [n for n, *_ in valid]
-        votes = np.stack([kept.msg.array() for _, kept, _ in valid])
-        sigma, weights = c.smoothing_sigma_bins, [w for *_, w in valid]
-        r = fuse2d(self.grid, votes, weights, sigma_bins=sigma, interpolate=c.interpolate)
-        (k, v), (ik, iv) = r.command, r.peak_index
-        cmd = DriveCommand(source=self.name, seq=self.seq, stamp_ns=now_ns, curvature=k, speed=v)
-        rep = self.report(
-            now_ns,
-            "ok",
-            behaviors=entries,
-            axes=self.axes,
-            weighted=pack_f32(r.weighted.ravel()),
-            smoothed=pack_f32(r.smoothed.ravel()),
-            chosen_index=[ik, iv],
-            decision={"curvature": k, "speed": v},
-            latency_s=self.latency(now_ns, names),
-        )
-        return Decision({self.name: cmd}, [rep], names)

@@ -22,13 +22,13 @@ and behaviors voting over the same axes (:class:`damn.behavior.Behavior` with
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from damn.fusion import FusionResultND, fuse_nd
-from damn.messages import Command, Pose2D, SpaceSpec, Votes, axes_of, pack_f32
+from damn.messages import Command, Message, Pose2D, SpaceSpec, Votes, axes_of, pack_f32
 from damn.spaces import Space
 
 from .core import ArbiterCore, CoreConfig, Decision
@@ -65,15 +65,15 @@ class SpaceCore(ArbiterCore):
     """Fuses :class:`Votes` over the configured space; publishes a :class:`Command` whose
     ``values`` name each axis' kind, on ``cmd/<name>``."""
 
-    vote_type = Votes
-    command_type = Command
-    config_type = SpaceConfig
+    vote_type: ClassVar[type[Message]] = Votes
+    command_type: ClassVar[type[Message]] = Command
+    config_type: ClassVar[type[CoreConfig]] = SpaceConfig
     replayable = True  # a pure function of the store, the config, the time and the pose
-    config: SpaceConfig
+    config: Any  # a SpaceConfig (a subclass may configure its space otherwise)
 
-    def __init__(self, name: str, config: SpaceConfig | dict[str, Any] | None = None) -> None:
+    def __init__(self, name: str, config: CoreConfig | dict[str, Any] | None = None) -> None:
         super().__init__(name, config)
-        self.space = Space.of([a.model_dump() for a in self.config.space])
+        self.space = self.make_space()
         self.axes: list[SpaceSpec] = axes_of(self.space)
         sigma = self.config.smoothing_sigma_bins
         self.sigma: float | tuple[float, ...] = (
@@ -84,6 +84,15 @@ class SpaceCore(ArbiterCore):
                 f"arbiter {name!r}: smoothing_sigma_bins has {len(self.sigma)} widths for "
                 f"{len(self.axes)} axes"
             )
+
+    def make_space(self) -> Space:
+        """The command space, from the configuration (called once, in ``__init__``)."""
+        return Space.of([a.model_dump() for a in self.config.space])
+
+    def command(self, values: dict[str, float], now_ns: int) -> Message:
+        """The command message of a decision: ``values`` by kind (override for another
+        message, e.g. the joint core's DriveCommand)."""
+        return Command(source=self.name, seq=self.seq, stamp_ns=now_ns, values=values)
 
     def speaks(self, msg: Votes) -> bool:
         return msg.axes == self.axes
@@ -113,7 +122,7 @@ class SpaceCore(ArbiterCore):
         votes = np.stack([kept.msg.array() for _, kept, _ in valid])
         r = self.fuse(votes, [w for *_, w in valid])
         values = dict(zip(self.space.kinds, r.command, strict=True))
-        cmd = Command(source=self.name, seq=self.seq, stamp_ns=now_ns, values=values)
+        cmd = self.command(values, now_ns)
         rep = self.report(
             now_ns,
             "ok",
