@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from behaviors.seek_goal import ordered
 from damn import Input, Inputs, TurnBehavior, clearance_votes
+from damn.behavior import Ballot
 from damn.messages import RangeScan, VehicleState
 
 #: Curvatures below this magnitude (1/m) are treated as straight lines (turn radius > 1000 km).
@@ -103,6 +104,9 @@ class AvoidObstacles(TurnBehavior):
             ``max_distance`` when that is shorter.
         max_distance: how far along each arc to look (m); default None = the scan's
             ``max_range``.
+        veto_distance: arcs blocked within this free distance (m) are vetoed, not only
+            voted against: the arbiter never chooses them, whatever the other behaviors'
+            weights (default None: no veto). Below ``stop_distance`` is the usual choice.
         bins, max_curvature, rate_hz (default 10 Hz), ttl_s, ... : see TurnBehavior.
     """
 
@@ -116,6 +120,7 @@ class AvoidObstacles(TurnBehavior):
         stop_distance: float = 1.0,
         safe_distance: float = 5.0,
         max_distance: float | None = None,
+        veto_distance: float | None = None,
         rate_hz: float = 10.0,
         **kwargs: Any,
     ) -> None:
@@ -131,6 +136,9 @@ class AvoidObstacles(TurnBehavior):
         self.stop_distance = float(stop_distance)
         self.safe_distance = float(safe_distance)
         self.max_distance = None if max_distance is None else float(max_distance)
+        if veto_distance is not None and not (math.isfinite(veto_distance) and veto_distance >= 0):
+            raise ValueError(f"veto_distance must be >= 0 m, got {veto_distance!r}")
+        self.veto_distance = None if veto_distance is None else float(veto_distance)
         self._curvatures = self.space.values
 
     def free_distances(self, inputs: Inputs) -> tuple[NDArray[np.float64], float] | None:
@@ -146,7 +154,7 @@ class AvoidObstacles(TurnBehavior):
         )
         return d, max_d
 
-    def vote(self, inputs: Inputs) -> NDArray[np.float64] | None:
+    def vote(self, inputs: Inputs) -> NDArray[np.float64] | Ballot | None:
         found = self.free_distances(inputs)
         if found is None:
             return None
@@ -155,4 +163,6 @@ class AvoidObstacles(TurnBehavior):
         safe = max(min(self.safe_distance, max_d), self.stop_distance + 1e-6)
         votes = clearance_votes(d, stop_distance=self.stop_distance, safe_distance=safe)
         votes[d <= self.stop_distance] = -1.0
-        return votes
+        if self.veto_distance is None:
+            return votes
+        return Ballot(votes, d <= self.veto_distance)

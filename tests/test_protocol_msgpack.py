@@ -290,7 +290,9 @@ BUILT: dict[str, dict[str, Any]] = {
         values={"heading": 0.5, "speed": 1.25},
         instance="base:99",
     ),
-    "TurnVotes": _m("TurnVotes", header=HEADER, space=CURV5, votes=f32(-1, -0.5, 0, 0.5, 1)),
+    "TurnVotes": _m(
+        "TurnVotes", header=HEADER, space=CURV5, votes=f32(-1, -0.5, 0, 0.5, 1), veto=b"\x03"
+    ),
     "GridVotes": _m(
         "GridVotes", header=HEADER, x=CURV5, y=SPEED3, votes=f32(*(i / 15 for i in range(15)))
     ),
@@ -410,6 +412,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "max_speed": None,
                 "instance": "rover1:4242",
                 "contribution": 0.25,
+                "veto": b"\x03",
             },
             {
                 "name": "old",
@@ -420,6 +423,7 @@ BUILT: dict[str, dict[str, Any]] = {
                 "max_speed": 1.5,
                 "instance": "",
                 "contribution": None,
+                "veto": b"",
             },
         ],
         weighted=f32(-1, -0.5, 0, 0.5, 1),
@@ -440,11 +444,13 @@ BUILT: dict[str, dict[str, Any]] = {
                 "max_speed": None,
                 "instance": "rover1:4243",
                 "contribution": None,
+                "veto": b"",
             }
         ],
         pose={"x": 1.5, "y": -0.25, "theta": 0.5, "frame": "odom"},
         core="damn.arbiters.steer:TurnCore",
         config={"bins": 5, "max_curvature": 0.125, "weights": {"avoid": 2.0}},
+        vetoed=b"\x03",
     ),
     "NodeStatus": _m(
         "NodeStatus",
@@ -799,6 +805,7 @@ EXAMPLE = TurnVotes(
     ),
     space=SpaceSpec(kind="curvature", lo=-0.125, hi=0.125, n=5),
     votes=f32(-1.0, -0.5, 0.0, 0.5, 1.0),
+    veto=b"\x01",
 )
 
 
@@ -834,5 +841,6 @@ def test_worked_example_reads_as_annotated() -> None:
         },
         "space": {"kind": "curvature", "lo": -0.125, "hi": 0.125, "n": 5},
         "votes": struct.pack("<5f", -1.0, -0.5, 0.0, 0.5, 1.0),
+        "veto": b"\x01",
     }
     assert ANY_CODEC.decode(_doc_hex_dump()) == EXAMPLE

@@ -18,6 +18,7 @@ vote was computed for, time-to-live) and publishes it on
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, ClassVar, Generic, Literal, TypeVar
 
 import numpy as np
@@ -42,6 +43,7 @@ from damn.messages import (
     axes_of,
     in_unit_range,
     pack_f32,
+    pack_mask,
     space_spec,
 )
 from damn.node import Node
@@ -49,6 +51,20 @@ from damn.spaces import CommandSpace, GridSpace, Space, curvature_space, speed_s
 from damn.wiring import Port, Wiring
 
 ORIGIN = Pose2D(x=0.0, y=0.0, theta=0.0)
+
+
+@dataclass(frozen=True)
+class Ballot:
+    """What a turn behavior's ``vote()`` may return instead of the bare votes: the votes and
+    the options it forbids (``veto``: a bool mask over the space; True: never choose it).
+
+    A veto is not weighted: the arbiter never chooses a vetoed option while the vote
+    counts (it expires with the vote's ttl_s); at weight 0 it counts only for the behaviors
+    the arbiter's ``veto_at_zero_weight`` lists. ``docs/protocol.md`` has the wire form.
+    """
+
+    votes: Any
+    veto: Any = None
 
 
 T = TypeVar("T")
@@ -302,12 +318,13 @@ class Behavior(Node, Generic[R]):
 _BehaviorBase = Behavior  # the former private name (navbench, older code)
 
 
-class TurnBehavior(Behavior[NDArray[np.float64]]):
+class TurnBehavior(Behavior[NDArray[np.float64] | Ballot]):
     """A behavior that votes in [-1, +1] for each curvature of the turn space.
 
     ``vote`` returns an array of ``space.n`` values (``self.space.values`` are
-    the curvatures, 1/m, positive left) or None to send nothing this tick.
-    Out-of-range values are clipped and counted in ``votes_clipped``.
+    the curvatures, 1/m, positive left), a :class:`Ballot` (the votes and the
+    curvatures it vetoes), or None to send nothing this tick. Out-of-range
+    values are clipped and counted in ``votes_clipped``.
     """
 
     default_arbiter = "turn"
@@ -325,7 +342,19 @@ class TurnBehavior(Behavior[NDArray[np.float64]]):
         self.space = curvature_space(bins, max_curvature)
         self._spec = space_spec(self.space)
 
-    def build(self, header: VoteHeader, result: NDArray[np.float64]) -> Message:
+    def build(self, header: VoteHeader, result: NDArray[np.float64] | Ballot) -> Message:
+        if isinstance(result, Ballot):
+            veto = b""
+            if result.veto is not None:
+                mask = np.asarray(result.veto, dtype=bool)
+                if mask.shape != (self.space.n,):
+                    raise ValueError(
+                        f"{self.name}.vote() vetoed a mask of shape {mask.shape}, the space "
+                        f"has shape ({self.space.n},)"
+                    )
+                veto = pack_mask(mask)
+            votes = self._clip(result.votes, self.space)
+            return TurnVotes(header=header, space=self._spec, votes=votes, veto=veto)
         return TurnVotes(header=header, space=self._spec, votes=self._clip(result, self.space))
 
 

@@ -76,6 +76,35 @@ def unpack_f32(data: bytes) -> NDArray[np.float64]:
     return np.frombuffer(data, dtype=_F32).astype(np.float64)
 
 
+def pack_mask(mask: Any) -> bytes:
+    """Pack a boolean mask (one flag per option, row-major) as bits: option ``i`` is bit
+    ``i % 8`` of byte ``i // 8`` (least significant first); the last byte's unused high
+    bits are 0. An all-False mask packs to ``b""`` (no veto)."""
+    m = np.ascontiguousarray(mask, dtype=bool).ravel()
+    return np.packbits(m, bitorder="little").tobytes() if m.any() else b""
+
+
+def unpack_mask(data: bytes, n: int) -> NDArray[np.bool_]:
+    """The ``n`` flags of :func:`pack_mask`'s bytes (``b""``: all False)."""
+    if not data:
+        return np.zeros(n, dtype=bool)
+    return np.unpackbits(np.frombuffer(data, dtype=np.uint8), count=n, bitorder="little").astype(
+        bool
+    )
+
+
+def check_mask(name: str, data: bytes, n: int) -> None:
+    """A veto mask over ``n`` options: empty, or exactly ``ceil(n / 8)`` bytes (``length``)
+    whose unused high bits are 0 (``range``)."""
+    if not data:
+        return
+    if len(data) != (n + 7) // 8:
+        raise WireError("length", f"{name} has {len(data)} bytes, expected {(n + 7) // 8}")
+    spare = n % 8
+    if spare and data[-1] >> spare:
+        raise WireError("range", f"{name} sets bits past option {n - 1}")
+
+
 def check_finite(name: str, *values: float) -> None:
     for x in values:
         if not math.isfinite(x):
@@ -322,9 +351,20 @@ def to_builtins(msg: Message) -> Any:
     return _walk(msgspec.to_builtins(msg, builtin_types=(bytes,)), to_json=True)
 
 
+MASK_FIELDS = frozenset({"veto", "vetoed"})
+"""Fields holding option masks (bits, :func:`pack_mask`), not float32 arrays: in JSON a
+list of booleans, one per bit (a multiple of 8; the flags past the last option False)."""
+
+
 def _walk(obj: Any, *, to_json: bool, key: str = "") -> Any:
     if isinstance(obj, dict):
         return {k: _walk(v, to_json=to_json, key=k) for k, v in obj.items()}
+    if key in MASK_FIELDS:
+        if to_json and isinstance(obj, bytes):
+            bits = np.unpackbits(np.frombuffer(obj, dtype=np.uint8), bitorder="little")
+            return [bool(b) for b in bits]
+        if not to_json and isinstance(obj, list):
+            return np.packbits(np.asarray(obj, dtype=bool), bitorder="little").tobytes()
     if to_json and isinstance(obj, bytes):
         if len(obj) % 4 == 0:
             return [round(float(x), 6) for x in np.frombuffer(obj, dtype=_F32)]

@@ -58,6 +58,11 @@ class CoreConfig(BaseModel):
     report_votes_every: int = Field(
         1, ge=1, description="include each behavior's votes in every k-th report only"
     )
+    veto_at_zero_weight: list[str] = Field(
+        default_factory=list,
+        description="behaviors whose vetoes count even while their weight is 0 (safety "
+        "behaviors); any other behavior's veto counts only while its vote does",
+    )
 
 
 @dataclass
@@ -188,6 +193,7 @@ class ArbiterCore(ABC):
     ) -> BehaviorEntry:
         """One report line (override to add type-specific fields)."""
         votes = getattr(kept.msg, "votes", b"") if with_votes else b""
+        veto = getattr(kept.msg, "veto", b"")
         return BehaviorEntry(
             name=name,
             status=status,
@@ -195,7 +201,21 @@ class ArbiterCore(ABC):
             age_s=(now_ns - kept.stamp_ns) / NS,
             votes=votes if isinstance(votes, bytes) else b"",
             instance=kept.instance,
+            veto=veto if isinstance(veto, bytes) else b"",
         )
+
+    def vetoes(self, entries: list[BehaviorEntry]) -> list[str]:
+        """The behaviors whose vetoes count this cycle, from the cycle's report lines: a
+        valid vote's, and a weightless one's (``zero_weight``, or ``unknown``: not in the
+        table) when the behavior is in ``veto_at_zero_weight``. A stale, future or moved
+        vote vetoes nothing (a veto expires with its vote)."""
+        allowed = self.config.veto_at_zero_weight
+        weightless = ("zero_weight", "unknown")
+        return [
+            e.name
+            for e in entries
+            if e.veto and (e.status == "valid" or (e.status in weightless and e.name in allowed))
+        ]
 
     def report(self, now_ns: int, status: str, **fields: Any) -> ArbiterReport:
         """An ArbiterReport for this cycle with the store's mode and table version."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import Field
 
 import damn.fusion as fusion
@@ -34,7 +35,9 @@ from damn.messages import (
     TurnCommand,
     TurnVotes,
     pack_f32,
+    pack_mask,
     space_spec,
+    unpack_mask,
 )
 from damn.spaces import CommandSpace, curvature_space, speed_space
 
@@ -167,24 +170,41 @@ class TurnCore(_Core1D):
             )
         names = [n for n, _, _ in valid]
         weights = [w for _, _, w in valid]
+        veto = self._veto(entries)
         # The rows of the counted votes: checked (finite, in [-1, +1], over this space) and
         # converted to float64 once per vote, when first counted.
         votes = self.store.matrix([k for _, k, _ in valid])
         w_arr = np.asarray(weights)
+        vetoed = pack_mask(veto) if veto is not None else b""
+        if veto is not None and veto.all():
+            return CycleResult(
+                None,
+                self.report(
+                    now_ns, "all_vetoed", space=self.spec, behaviors=entries, vetoed=vetoed
+                ),
+            )
         if cfg.strategy == "fusion":
-            result = self.fuser.fuse_valid(votes, w_arr)  # valid weights are finite, > 0
+            if veto is None:
+                result = self.fuser.fuse_valid(votes, w_arr)  # valid weights are finite, > 0
+            else:
+                result = self.fuser.fuse_vetoed(votes, w_arr, veto)
             command, chosen = result.command, result.peak_index
             weighted, smoothed = result.weighted, result.smoothed
         elif cfg.strategy == "priority":
             prios = [cfg.priorities.get(n, weights[i]) for i, n in enumerate(names)]
             winner = fusion.priority_select(prios)
-            chosen = fusion.best_option(votes[winner])
+            row = votes[winner] if veto is None else np.where(veto, -np.inf, votes[winner])
+            chosen = fusion.best_option(row)
             command = float(self.space.values[chosen])
             weighted = smoothed = fusion.weighted_sum(votes, w_arr)
         else:  # average
             preferred = fusion.preferred_commands(self.space, votes)
             command = fusion.weighted_average_command(preferred, w_arr)
             chosen = self.space.nearest_index(command)
+            if veto is not None and veto[chosen]:  # the nearest option allowed
+                allowed = np.flatnonzero(~veto)
+                chosen = int(allowed[np.argmin(np.abs(allowed - chosen))])
+                command = float(self.space.values[chosen])
             weighted = smoothed = fusion.weighted_sum(votes, w_arr)
         return self._finish(
             now_ns,
@@ -195,7 +215,19 @@ class TurnCore(_Core1D):
             weighted=pack_f32(weighted),
             smoothed=pack_f32(smoothed),
             chosen_bin=int(chosen),
+            vetoed=vetoed,
         )
+
+    def _veto(self, entries: list[BehaviorEntry]) -> NDArray[np.bool_] | None:
+        """The union of the vetoes that count this cycle (:meth:`vetoes`), or None."""
+        names = self.vetoes(entries)
+        if not names:
+            return None
+        n = self.space.n
+        mask = np.zeros(n, dtype=bool)
+        for name in names:
+            mask |= unpack_mask(self.store.kept[name].msg.veto, n)
+        return mask if mask.any() else None
 
 
 class SpeedCore(_Core1D):
@@ -276,7 +308,9 @@ class DriveCore(ArbiterCore):
 
     Publishes ``cmd/<turn>``, ``cmd/<speed>`` and, whenever the turn core
     decided, ``cmd/drive`` (speed 0 while no speed vote is valid), and both
-    cores' reports. The DriveCommand's ``source`` is this core's name.
+    cores' reports. When the counted vetoes forbid every curvature (the turn
+    report's status ``all_vetoed``), ``cmd/drive`` is the safe command, a stop
+    (curvature 0, speed 0). The DriveCommand's ``source`` is this core's name.
     """
 
     vote_type = TurnVotes
@@ -347,5 +381,9 @@ class DriveCore(ArbiterCore):
                 stamp_ns=now_ns,
                 curvature=turn_cmd.curvature,
                 speed=speed_cmd.speed if isinstance(speed_cmd, SpeedCommand) else 0.0,
+            )
+        elif t.reports and t.reports[0].status == "all_vetoed":  # the safe command: stop
+            commands[self.output] = DriveCommand(
+                source=self.name, seq=self.seq, stamp_ns=now_ns, curvature=0.0, speed=0.0
             )
         return Decision(commands, t.reports + s.reports, t.valid)

@@ -35,6 +35,7 @@ from damn.fusion.baselines import (
     weighted_average_command,
 )
 from damn.fusion.line import (
+    AllVetoed,
     Fuser,
     FusionResult,
     NoValidVotes,
@@ -59,6 +60,7 @@ from damn.fusion.nd import (
 )
 
 __all__ = [
+    "AllVetoed",
     "Fuser",
     "FusionResult",
     "FusionResult2D",

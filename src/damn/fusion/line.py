@@ -25,6 +25,10 @@ class NoValidVotes(ValueError):
     """
 
 
+class AllVetoed(NoValidVotes):
+    """Raised when every option is vetoed: the arbiter sends its safe command instead."""
+
+
 def as_weights(weights: ArrayLike, n: int) -> NDArray[np.float64]:
     """Validate a 1-D weight vector of length ``n`` (finite, >= 0) and return it as float64."""
     w = np.asarray(weights, dtype=np.float64)
@@ -382,6 +386,39 @@ class Fuser:
             )
         selected, wn = _select(v, np.asarray(weights, dtype=np.float64))
         return self._run(selected, wn, check=True)
+
+    def fuse_vetoed(
+        self, votes: NDArray[np.float64], weights: ArrayLike, veto: NDArray[np.bool_]
+    ) -> FusionResult:
+        """:meth:`fuse_valid`, never choosing an option ``veto`` flags (a (K,) bool mask):
+        the peak is the best option not vetoed (ties: nearest the middle), and the sub-bin
+        offset never moves toward a vetoed neighbor (the position stays on the option
+        then). ``weighted`` and ``smoothed`` are the curves without vetoes; with no option
+        vetoed the result is :meth:`fuse_valid`'s, bit for bit. Raises :class:`AllVetoed`
+        when every option is vetoed."""
+        r = self.fuse_valid(votes, weights)
+        if not veto.any():
+            return r
+        if veto.all():
+            raise AllVetoed("every option is vetoed")
+        c, n = r.smoothed, self._n
+        i = r.peak_index
+        toward = r.peak_position - i  # the sub-bin offset fuse_valid took
+        if not veto[i] and not ((toward < 0.0 and veto[i - 1]) or (toward > 0.0 and veto[i + 1])):
+            return r  # the choice does not touch a vetoed option
+        if veto[i]:
+            masked = np.where(veto, -math.inf, c)
+            i = best_option(masked, tol=0.0)  # the best allowed; ties nearest the middle
+        position = float(i)
+        if self.interpolate and 0 < i < n - 1:
+            a, b, cc = c.item(i - 1), c.item(i), c.item(i + 1)
+            denom = a - 2.0 * b + cc
+            if denom != 0.0 and a <= b and cc <= b:  # a local maximum: the parabola applies
+                offset = min(max(0.5 * (a - cc) / denom, -0.5), 0.5)
+                if not ((offset < 0.0 and veto[i - 1]) or (offset > 0.0 and veto[i + 1])):
+                    position = i + offset
+        command = self.space.value_at(position) if self.interpolate else self._values.item(i)
+        return FusionResult(r.weighted, r.smoothed, i, position, command, c.item(i))
 
     def fuse_valid(self, votes: NDArray[np.float64], weights: ArrayLike) -> FusionResult:
         """:func:`fuse` of votes known to be valid, without checking them.

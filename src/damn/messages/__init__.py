@@ -83,9 +83,11 @@ from damn.wire import (
     from_builtins,
     in_unit_range,
     pack_f32,
+    pack_mask,
     peek_type,
     to_builtins,
     unpack_f32,
+    unpack_mask,
 )
 
 AnyMessage = Union[  # noqa: UP007 - a runtime Union of the tagged types
@@ -170,8 +172,10 @@ __all__ = [
     "from_builtins",
     "in_unit_range",
     "pack_f32",
+    "pack_mask",
     "peek_type",
     "space_spec",
     "to_builtins",
     "unpack_f32",
+    "unpack_mask",
 ]

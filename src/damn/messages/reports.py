@@ -32,6 +32,7 @@ class BehaviorEntry(msgspec.Struct, frozen=True, kw_only=True):
     max_speed: float | None = None
     instance: str = ""  # the header.instance of the counted vote
     contribution: float | None = None  # its weighted share of the chosen option's fused score
+    veto: bytes = b""  # the options its vote forbids (bits, as in TurnVotes.veto)
 
 
 class ArbiterReport(Message, frozen=True, kw_only=True):
@@ -69,6 +70,7 @@ class ArbiterReport(Message, frozen=True, kw_only=True):
     pose: Pose2D | None = None  # the vehicle pose this cycle decided for (None: none yet)
     core: str = ""  # the core that decided, "module:Class" ("": a sender before this field)
     config: dict[str, Any] = {}  # its configuration (JSON-like), so a replay rebuilds it
+    vetoed: bytes = b""  # the options the counted vetoes forbade this cycle (bits over `space`)
 
 
 class NodeStatus(Message, frozen=True, kw_only=True):

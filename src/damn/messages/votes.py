@@ -16,6 +16,7 @@ from damn.wire import (
     WireError,
     check_array,
     check_finite,
+    check_mask,
     check_unit_range,
     check_unit_votes,
     unpack_f32,
@@ -83,17 +84,21 @@ def _builtin_kind(space: SpaceSpec) -> None:
 
 
 class TurnVotes(Message, frozen=True, kw_only=True):
-    """Votes in [-1, +1] for each curvature option of ``space`` (float32 bytes)."""
+    """Votes in [-1, +1] for each curvature option of ``space`` (float32 bytes), and the
+    options the behavior forbids (``veto``: a bit per option, :func:`~damn.wire.pack_mask`;
+    empty: none). An arbiter never chooses a vetoed option, whatever the weights."""
 
     header: VoteHeader
     space: SpaceSpec
     votes: bytes
+    veto: bytes = b""
 
     def check(self) -> None:
         self.header.check()
         _builtin_kind(self.space)
         self.space.check()
         check_unit_votes("votes", self.votes, self.space.n)
+        check_mask("veto", self.veto, self.space.n)
 
     def array(self) -> NDArray[np.float64]:
         """The votes as a float64 array of length ``space.n``."""
