@@ -281,6 +281,7 @@ BUILT: dict[str, dict[str, Any]] = {
         header=HEADER,
         axes=[{"kind": "heading", "lo": -3.0, "hi": 3.0, "n": 3}, SPEED3],
         votes=f32(*(i / 9 for i in range(9))),
+        veto=b"\x10\x00",
     ),
     "Command": _m(
         "Command",
@@ -294,7 +295,12 @@ BUILT: dict[str, dict[str, Any]] = {
         "TurnVotes", header=HEADER, space=CURV5, votes=f32(-1, -0.5, 0, 0.5, 1), veto=b"\x03"
     ),
     "GridVotes": _m(
-        "GridVotes", header=HEADER, x=CURV5, y=SPEED3, votes=f32(*(i / 15 for i in range(15)))
+        "GridVotes",
+        header=HEADER,
+        x=CURV5,
+        y=SPEED3,
+        votes=f32(*(i / 15 for i in range(15))),
+        veto=b"\x00\x40",
     ),
     "SpeedVotes": _m(
         "SpeedVotes", header=HEADER, max_speed=1.5, space=SPEED3, votes=f32(1, 0.5, -1)

@@ -9,22 +9,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from damn.arbiters import DriveCore, TurnCore
+from damn.arbiters import DriveCore, SpaceCore, TurnCore
+from damn.arbiters.joint import JointCore
 from damn.behavior import Ballot, Inputs, TurnBehavior
-from damn.fusion import AllVetoed, Fuser
+from damn.fusion import AllVetoed, Fuser, fuse_nd
 from damn.messages import (
+    Command,
     DriveCommand,
+    GridVotes,
     Pose2D,
     TurnCommand,
     TurnVotes,
     VoteHeader,
+    Votes,
     encode,
     pack_f32,
     pack_mask,
     space_spec,
     unpack_mask,
 )
-from damn.spaces import bump, curvature_space
+from damn.spaces import CommandSpace, Space, bump, curvature_space, speed_space
 
 pytestmark = pytest.mark.unit
 
@@ -211,3 +215,71 @@ def test_avoid_vetoes_the_arcs_blocked_within_its_veto_distance() -> None:
     assert np.array_equal(ballot.veto, d <= 1.8)
     assert ballot.veto[25]  # straight ahead: the wall at 2 m, a 0.45 m disc
     assert not ballot.veto.all()
+
+
+# --------------------------------------------------------------------------- any space
+
+
+SPACE3 = Space((curvature_space(7, 0.2), speed_space(5, 2.0), CommandSpace("pan", -1.0, 1.0, 4)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 4), share=st.floats(0.0, 0.95))
+def test_fuse_nd_never_chooses_a_vetoed_option(seed: int, n: int, share: float) -> None:
+    rng = np.random.default_rng(seed)
+    votes, w = rng.uniform(-1, 1, (n, *SPACE3.shape)), rng.uniform(0.1, 1.0, n)
+    veto = rng.random(SPACE3.shape) < share
+    veto[tuple(rng.integers(k) for k in SPACE3.shape)] = False
+    r = fuse_nd(SPACE3, votes, w, veto=veto)
+    assert not veto[r.peak_index]
+    allowed = np.where(veto, -np.inf, r.smoothed)
+    assert r.score == allowed.max()  # the best option not vetoed
+    for k, (i, f) in enumerate(zip(r.peak_index, r.peak_position, strict=True)):
+        step = 1 if f > i else -1 if f < i else 0
+        if step:  # an offset only toward an option that is not vetoed
+            assert not veto[(*r.peak_index[:k], i + step, *r.peak_index[k + 1 :])]
+    plain = fuse_nd(SPACE3, votes, w)
+    none = fuse_nd(SPACE3, votes, w, veto=np.zeros(SPACE3.shape, dtype=bool))
+    assert (plain.command, plain.peak_index) == (none.command, none.peak_index)
+
+
+def test_the_space_and_joint_cores_honour_vetoes_and_stop_when_all_are() -> None:
+    table = [
+        {"kind": "curvature", "lo": -0.5, "hi": 0.5, "n": 11},
+        {"kind": "speed", "lo": 0, "hi": 1, "n": 3},
+    ]
+    core = SpaceCore("any", {"space": table})
+    header = VoteHeader(source="b", seq=1, stamp_ns=T0, pose=ORIGIN)
+    votes = np.zeros(core.space.shape)
+    votes[8, 2] = 1.0  # the preferred option ...
+    veto = np.zeros(core.space.shape, dtype=bool)
+    veto[8, 2] = True  # ... forbidden
+    msg = Votes(header=header, axes=core.axes, votes=pack_f32(votes.ravel()), veto=pack_mask(veto))
+    core.store.offer("votes/any/b", msg, T0)
+    d = core.decide(T0, ORIGIN)
+    cmd = d.commands["any"]
+    assert isinstance(cmd, Command)
+    assert tuple(d.reports[0].chosen_index) != (8, 2)
+    every = Votes(header=header, axes=core.axes, votes=msg.votes, veto=pack_mask(np.ones(33, bool)))
+    core.store.offer("votes/any/b", msgspec_replace(every, seq=2), T0)
+    d = core.decide(T0, ORIGIN)
+    assert d.commands == {}
+    assert d.reports[0].status == "all_vetoed"
+    joint = JointCore("drive", {"curvature_bins": 11, "speed_bins": 3})
+    g = GridVotes(
+        header=header,
+        x=joint.axes[0],
+        y=joint.axes[1],
+        votes=pack_f32(np.zeros(33)),
+        veto=pack_mask(np.ones(33, bool)),
+    )
+    joint.store.offer("votes/drive/b", g, T0)
+    stop = joint.decide(T0, ORIGIN).commands["drive"]
+    assert isinstance(stop, DriveCommand)
+    assert (stop.curvature, stop.speed) == (0.0, 0.0)
+
+
+def msgspec_replace(msg: Votes, *, seq: int) -> Votes:
+    import msgspec
+
+    return msgspec.structs.replace(msg, header=msgspec.structs.replace(msg.header, seq=seq))

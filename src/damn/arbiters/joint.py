@@ -56,6 +56,12 @@ class JointCore(SpaceCore):
             speed=values["speed"],
         )
 
+    def safe_command(self, now_ns: int) -> Message | None:
+        """Every (curvature, speed) vetoed: stop."""
+        return DriveCommand(
+            source=self.name, seq=self.seq, stamp_ns=now_ns, curvature=0.0, speed=0.0
+        )
+
     def speaks(self, msg: GridVotes) -> bool:  # type: ignore[override]
         return [msg.x, msg.y] == self.axes
 

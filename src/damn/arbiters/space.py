@@ -28,7 +28,18 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from damn.fusion import FusionResultND, fuse_nd
-from damn.messages import Command, Message, Pose2D, SpaceSpec, Votes, axes_of, pack_f32
+from damn.messages import (
+    BehaviorEntry,
+    Command,
+    Message,
+    Pose2D,
+    SpaceSpec,
+    Votes,
+    axes_of,
+    pack_f32,
+    pack_mask,
+    unpack_mask,
+)
 from damn.spaces import Space
 
 from .core import ArbiterCore, CoreConfig, Decision
@@ -106,11 +117,33 @@ class SpaceCore(ArbiterCore):
             return None
         return f"votes over {space}, not arbiter {self.name!r}'s {self.space}"
 
-    def fuse(self, votes: np.ndarray[Any, Any], weights: list[float]) -> FusionResultND:
+    def fuse(
+        self,
+        votes: np.ndarray[Any, Any],
+        weights: list[float],
+        veto: np.ndarray[Any, Any] | None = None,
+    ) -> FusionResultND:
         """The fusion of one cycle: ``votes`` (N, *shape) of the valid behaviors, their
-        weights; override for another rule over the same space."""
+        weights, and the options vetoed (a bool mask of the shape, or None); override for
+        another rule over the same space (it must never choose a vetoed option)."""
         c = self.config
-        return fuse_nd(self.space, votes, weights, sigma_bins=self.sigma, interpolate=c.interpolate)
+        return fuse_nd(
+            self.space, votes, weights, sigma_bins=self.sigma, interpolate=c.interpolate, veto=veto
+        )
+
+    def safe_command(self, now_ns: int) -> Message | None:
+        """What to send when every option is vetoed (None: nothing; the joint core: a stop)."""
+        return None
+
+    def _veto(self, entries: list[BehaviorEntry]) -> np.ndarray[Any, Any] | None:
+        """The union of the vetoes that count this cycle (:meth:`vetoes`), or None."""
+        names = self.vetoes(entries)
+        if not names:
+            return None
+        mask = np.zeros(self.space.n, dtype=bool)
+        for name in names:
+            mask |= unpack_mask(self.store.kept[name].msg.veto, self.space.n)
+        return mask.reshape(self.space.shape) if mask.any() else None
 
     def decide(self, now_ns: int, pose: Pose2D | None) -> Decision:
         self.seq += 1
@@ -120,7 +153,15 @@ class SpaceCore(ArbiterCore):
             return Decision.single(self.name, None, rep, [])
         names = [n for n, *_ in valid]
         votes = np.stack([kept.msg.array() for _, kept, _ in valid])
-        r = self.fuse(votes, [w for *_, w in valid])
+        veto = self._veto(entries)
+        vetoed = pack_mask(veto) if veto is not None else b""
+        if veto is not None and veto.all():
+            rep = self.report(
+                now_ns, "all_vetoed", behaviors=entries, axes=self.axes, vetoed=vetoed
+            )
+            safe = self.safe_command(now_ns)
+            return Decision.single(self.name, safe, rep, [])
+        r = self.fuse(votes, [w for *_, w in valid], veto)
         values = dict(zip(self.space.kinds, r.command, strict=True))
         cmd = self.command(values, now_ns)
         rep = self.report(
@@ -133,5 +174,6 @@ class SpaceCore(ArbiterCore):
             chosen_index=list(r.peak_index),
             decision=values,
             latency_s=self.latency(now_ns, names),
+            vetoed=vetoed,
         )
         return Decision({self.name: cmd}, [rep], names)

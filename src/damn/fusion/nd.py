@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from damn.fusion.line import fuse, gaussian_kernel, weighted_sum_uniform
+from damn.fusion.line import AllVetoed, fuse, gaussian_kernel, weighted_sum_uniform
 from damn.spaces import CommandSpace, GridSpace, Space
 
 
@@ -142,12 +142,14 @@ def interpolate_peak_nd(curve: ArrayLike) -> PeakND:
     every axis. Then a three-point parabola through the maximum along each axis gives that
     axis' offset, ``0.5 * (a - c) / (a - 2b + c)`` clipped to [-0.5, 0.5] (the index on an
     edge or for a flat top). A separable paraboloid sampled with its vertex inside gives the
-    vertex exactly (up to rounding). ValueError for an empty or non-finite curve."""
+    vertex exactly (up to rounding). ``-inf`` marks an option that may never be the peak (a
+    vetoed one): no offset moves toward it. ValueError for an empty curve, NaN or ``+inf``,
+    or a curve that is ``-inf`` everywhere."""
     c = np.asarray(curve, dtype=np.float64)
     if c.ndim == 0 or c.size == 0:
         raise ValueError(f"curve must be a non-empty array, got shape {c.shape}")
-    if not np.isfinite(c).all():
-        raise ValueError("curve must be finite")
+    if np.isnan(c).any() or (c == math.inf).any() or not np.isfinite(c).any():
+        raise ValueError("curve must be finite (or -inf where an option is excluded)")
     return _peak_nd(c)
 
 
@@ -180,9 +182,14 @@ def fuse_nd(
     *,
     sigma_bins: float | Sequence[float] = 1.0,
     interpolate: bool = True,
+    veto: NDArray[np.bool_] | None = None,
 ) -> FusionResultND:
     """Fuse votes over a space of any number of axes: weighted sum -> separable Gaussian
     smoothing -> peak with a parabola per axis.
+
+    ``veto`` (a bool mask of the space's shape, or flat) forbids options: the peak is then
+    the best option not vetoed, with no sub-bin offset along an axis whose neighbor there is
+    vetoed; :class:`~damn.fusion.line.AllVetoed` when every option is.
 
     ``votes`` is (N, *space.shape), or (N, space.n) flattened row-major; ``weights`` (N,).
     ``sigma_bins`` is one smoothing width (bins) or one per axis (0: none on that axis).
@@ -191,7 +198,7 @@ def fuse_nd(
     Raises ValueError on malformed input and :class:`~damn.fusion.line.NoValidVotes` if
     no behavior has a positive weight (including N == 0).
     """
-    return _fuse_axes(space.axes, votes, weights, sigma_bins, interpolate, "space")
+    return _fuse_axes(space.axes, votes, weights, sigma_bins, interpolate, "space", veto)
 
 
 def _fuse_axes(
@@ -201,6 +208,7 @@ def _fuse_axes(
     sigma_bins: float | Sequence[float],
     interpolate: bool,
     what: str,
+    veto: NDArray[np.bool_] | None = None,
 ) -> FusionResultND:
     """:func:`fuse_nd` over ``axes`` (``what`` names them in errors: space, grid)."""
     v = np.asarray(votes, dtype=np.float64)
@@ -217,7 +225,7 @@ def _fuse_axes(
             f"(N, {', '.join(str(k) for k in shape)}) or (N, {n})"
         )
     sigmas = _sigmas(sigma_bins, len(shape))  # validate before doing any work
-    if len(shape) == 1:  # the 1-D fast path
+    if len(shape) == 1 and (veto is None or not veto.any()):  # the 1-D fast path
         r = fuse(axes[0], flat, weights, sigma_bins=sigmas[0], interpolate=interpolate)
         return FusionResultND(
             weighted=r.weighted,
@@ -229,7 +237,16 @@ def _fuse_axes(
         )
     weighted = weighted_sum_uniform(flat, weights).reshape(shape)
     smoothed = smooth_nd(weighted, sigmas)
-    peak = _peak_nd(smoothed)  # finite: the weighted sum refused non-finite votes
+    if veto is not None and veto.any():
+        mask = np.asarray(veto, dtype=bool).reshape(shape)
+        if mask.all():
+            raise AllVetoed("every option is vetoed")
+        # -inf on the vetoed options: never the peak, and a parabola through one gives
+        # no offset (_vertex_offset: not finite -> 0), so none moves toward a vetoed one.
+        peak = _peak_nd(np.where(mask, -math.inf, smoothed))
+        peak = PeakND(peak.index, peak.position, float(smoothed[peak.index]))
+    else:
+        peak = _peak_nd(smoothed)  # finite: the weighted sum refused non-finite votes
     if interpolate:
         position = peak.position
         command = tuple(a.value_at(f) for a, f in zip(axes, position, strict=True))

@@ -42,6 +42,7 @@ class Votes(Message, frozen=True, kw_only=True):
     header: VoteHeader
     axes: list[SpaceSpec]
     votes: bytes
+    veto: bytes = b""  # the options forbidden, a bit per option, row-major (as TurnVotes.veto)
 
     def check(self) -> None:
         self.header.check()
@@ -57,6 +58,7 @@ class Votes(Message, frozen=True, kw_only=True):
         if n > MAX_OPTIONS:
             raise WireError("range", f"the axes hold {n} options, at most {MAX_OPTIONS}")
         check_unit_votes("votes", self.votes, n)
+        check_mask("veto", self.veto, n)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -150,6 +152,7 @@ class GridVotes(Message, frozen=True, kw_only=True):
     x: SpaceSpec
     y: SpaceSpec
     votes: bytes
+    veto: bytes = b""  # the options forbidden, a bit per option, row-major (as TurnVotes.veto)
 
     def check(self) -> None:
         self.header.check()
@@ -159,6 +162,7 @@ class GridVotes(Message, frozen=True, kw_only=True):
         if n > MAX_GRID_OPTIONS:
             raise WireError("range", f"x.n * y.n must be <= {MAX_GRID_OPTIONS}, got {n}")
         check_unit_votes("votes", self.votes, n)
+        check_mask("veto", self.veto, n)
 
     def array(self) -> NDArray[np.float64]:
         """The votes as a float64 array of shape ``(x.n, y.n)``."""

@@ -39,7 +39,12 @@ class HelmCore(SpaceCore):
 
     config_type = HelmConfig
 
-    def fuse(self, votes: np.ndarray[Any, Any], weights: list[float]) -> FusionResultND:
+    def fuse(
+        self,
+        votes: np.ndarray[Any, Any],
+        weights: list[float],
+        veto: np.ndarray[Any, Any] | None = None,
+    ) -> FusionResultND:
         shape = self.space.shape
         fused = weighted_sum(votes.reshape(len(weights), -1), weights).reshape(shape)
         sigmas = self.sigma if isinstance(self.sigma, tuple) else (self.sigma,) * len(shape)
@@ -47,7 +52,9 @@ class HelmCore(SpaceCore):
         n = shape[0]
         tiled = np.concatenate([fused, fused, fused], axis=0)
         smoothed = np.ascontiguousarray(smooth_nd(tiled, sigmas)[n : 2 * n])
-        peak = interpolate_peak_nd(np.concatenate([smoothed[-1:], smoothed, smoothed[:1]]))
+        # A vetoed option is never the peak (-inf), nor moves the offset (its parabola has none).
+        choose = smoothed if veto is None else np.where(veto, -np.inf, smoothed)
+        peak = interpolate_peak_nd(np.concatenate([choose[-1:], choose, choose[:1]]))
         index = (peak.index[0] - 1) % n, *peak.index[1:]
         position = list(peak.position)
         position[0] -= 1.0
