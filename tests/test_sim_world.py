@@ -35,6 +35,7 @@ from damn.sim import (
     save_scenario,
     scenario_to_toml,
 )
+from damn.sim.files import UnknownScenario, scenario_catalog
 
 REQUIRED_SCENARIOS = {"default", "average_trap", "u_trap", "corridor", "clutter"}
 
@@ -225,6 +226,36 @@ def test_bundled_scenarios_listed() -> None:
         scenario_path("no_such_scenario")
     with pytest.raises(ValueError, match=r"invalid scenario name '\.\./etc/passwd'"):
         scenario_path("../etc/passwd")
+
+
+@pytest.mark.parametrize(
+    ("name", "hint"),
+    [
+        ("defualt", "did you mean 'default'?"),
+        ("nosuch", "known: average_trap"),
+        ("x.toml", "x.toml"),
+    ],
+)
+def test_an_unknown_scenario_is_one_clear_error(name: str, hint: str) -> None:
+    """Every bad name is a ScenarioError (still a FileNotFoundError) that names the known
+    scenarios and the generator form, with the closest name for a typo."""
+    with pytest.raises(UnknownScenario) as info:
+        load_scenario(name)
+    assert isinstance(info.value, ScenarioError | FileNotFoundError)
+    assert hint in str(info.value)
+    if not name.endswith(".toml"):
+        assert "gen:FAMILY:SEED" in str(info.value)
+        assert "dead_end" in str(info.value)
+    with pytest.raises(ScenarioError, match=r"did you mean 'gen:clutter:3'\?"):
+        load_scenario("gen:clutr:3")
+
+
+def test_the_catalog_lists_every_scenario_and_family() -> None:
+    rows = dict(scenario_catalog())
+    assert set(list_scenarios()) | {f"gen:{k}:SEED" for k in SCENARIO_KINDS + HARD_KINDS} == set(
+        rows
+    )
+    assert all(rows.values())  # each with its description
 
 
 @pytest.mark.parametrize("name", sorted(list_scenarios()))

@@ -7,6 +7,7 @@ The schema is :class:`~damn.sim.scenario.Scenario`.
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import tomllib
@@ -15,15 +16,53 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from damn.scenarios import scenario_path
-from damn.sim.generate import generate_scenario
+from damn.scenarios import list_scenarios, scenario_path
+from damn.sim.generate import HARD_KINDS, SCENARIO_KINDS, generate_scenario
 from damn.sim.scenario import Scenario
 
-__all__ = ["ScenarioError", "load_scenario", "save_scenario", "scenario_to_toml"]
+__all__ = [
+    "ScenarioError",
+    "UnknownScenario",
+    "load_scenario",
+    "save_scenario",
+    "scenario_catalog",
+    "scenario_to_toml",
+]
+
+GEN_FORM = "gen:FAMILY:SEED"
+"""How a generated scenario is named: a family of :data:`SCENARIO_KINDS` or
+:data:`HARD_KINDS` and an integer seed (``gen:clutter:3``)."""
 
 
 class ScenarioError(ValueError):
     """A scenario file could not be read or is invalid; the message names file and field."""
+
+
+class UnknownScenario(ScenarioError, FileNotFoundError):
+    """No scenario has that name (nor is there such a file): the message names the
+    known ones and, for a typo, the closest. Still a ``FileNotFoundError``, as before."""
+
+
+def unknown_scenario(name: str) -> UnknownScenario:
+    """The error for a name that is no bundled scenario, no ``gen:`` spec and no file."""
+    names = list_scenarios()
+    close = difflib.get_close_matches(name.removesuffix(".toml"), names, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    families = ", ".join(SCENARIO_KINDS + HARD_KINDS)
+    return UnknownScenario(
+        f"unknown scenario {name!r}{hint}; known: {', '.join(names)}; "
+        f"or {GEN_FORM} with FAMILY one of {families}; or a .toml file"
+    )
+
+
+def scenario_catalog() -> list[tuple[str, str]]:
+    """``(name, description)`` of every bundled scenario, then ``(gen:FAMILY:SEED, what
+    that family generates)`` of every generator family (its seed-0 scenario's
+    description): what ``damn demo --list`` prints."""
+    rows = [(name, load_scenario(name).description) for name in list_scenarios()]
+    for kind in SCENARIO_KINDS + HARD_KINDS:
+        rows.append((f"gen:{kind}:SEED", generate_scenario(kind, 0).description))
+    return rows
 
 
 def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
@@ -33,7 +72,8 @@ def load_scenario(path_or_name: str | os.PathLike[str]) -> Scenario:
     separator, is read as a file; any other string (``"default"``) is resolved with
     :func:`damn.scenarios.scenario_path`. A missing top-level ``name`` defaults to the
     file stem. Raises :class:`ScenarioError` for malformed TOML or invalid content (the
-    message lists each offending field), ``FileNotFoundError`` when nothing is found.
+    message lists each offending field), :class:`UnknownScenario` (a ``ScenarioError``
+    and a ``FileNotFoundError``) when nothing is found.
     ``gen:<kind>:<seed>`` generates one with :func:`generate_scenario` instead.
 
     ``extends = "<name or path>"`` at the top starts from that scenario: a table
@@ -53,19 +93,26 @@ def _scenario_data(path_or_name: str | os.PathLike[str], seen: tuple[Path, ...])
     """The TOML data of a scenario, ``extends`` resolved; ``_source`` names the file."""
     if isinstance(path_or_name, str) and path_or_name.startswith("gen:"):
         _, kind, seed = [*path_or_name.split(":"), "0"][:3]
+        close = difflib.get_close_matches(kind, SCENARIO_KINDS + HARD_KINDS, n=1)
+        hint = f" (did you mean 'gen:{close[0]}:{seed}'?)" if close and close[0] != kind else ""
         try:
             return generate_scenario(kind, int(seed)).model_dump()
         except ValueError as exc:
-            raise ScenarioError(f"{path_or_name}: {exc}") from exc
+            raise ScenarioError(f"{path_or_name}: {exc}{hint}; the form is {GEN_FORM}") from None
     if isinstance(path_or_name, str) and not (
         path_or_name.endswith(".toml") or "/" in path_or_name or os.sep in path_or_name
     ):
-        path = scenario_path(path_or_name)
+        try:
+            path = scenario_path(path_or_name)
+        except (FileNotFoundError, ValueError):
+            raise unknown_scenario(path_or_name) from None
     else:
         path = Path(path_or_name)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise UnknownScenario(f"{path}: no such scenario file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML: {exc}") from exc
     data.setdefault("name", path.stem)
