@@ -5,8 +5,9 @@ benchmark of many seeded runs that is slow and not repeatable (processes start i
 any order, messages race). :func:`run_lockstep` runs the *same components* in one
 process on one simulated clock instead:
 
-- the mission template is read with :func:`damn.demo.build_demo_deployment`
-  (``[vars]``, the strategy override, FollowRoad disabled without a road);
+- the mission template is read with :func:`damn.demo.build_demo_deployment`, the one
+  function ``damn demo`` builds its deployment with (``[vars]``, the strategy override,
+  FollowRoad disabled and dropped from ``[modes]`` without a road, the wiring checked);
 - every process is instantiated from the deployment with :func:`damn.node.make_node`
   and its own parameters: the simulator (:class:`damn.sim.node.SimNode`, its
   :class:`~damn.sim.world.World`), the vehicle bridge (its watchdog, limits and

@@ -21,21 +21,43 @@ from typing import Any, TextIO
 import numpy as np
 
 from damn.clock import NS
-from damn.deploy import Deployment, check_wiring, parse_deployment, project_root
+from damn.deploy import (
+    Deployment,
+    DeploymentError,
+    add_project_paths,
+    check_wiring,
+    parse_deployment,
+    project_root,
+)
 from damn.deploy.supervisor import Supervisor
 from damn.extras import extra
 from damn.messages import ArbiterReport, ModeState, SimStatus, unpack_f32
 from damn.sim.world import load_scenario
 
+ROAD_ENTRIES = (":FollowRoad", ":RoadUtility")
+"""Entries (suffixes of ``module:Class``) that follow a road: disabled without one."""
+
 
 def build_demo_deployment(
-    path: Path, *, scenario: str, seed: int, speedup: float, strategy: str | None = None
+    path: Path,
+    *,
+    scenario: str,
+    seed: int,
+    speedup: float,
+    strategy: str | None = None,
+    namespace: str | None = None,
+    group: str | None = None,
 ) -> Deployment:
-    """Read a mission template and aim it at ``scenario``.
+    """The deployment of a mission template aimed at ``scenario``, checked: what
+    ``damn demo`` starts and ``damn bench nav`` runs in lockstep (one way for both).
 
     The template's ``[vars]`` ``scenario``, ``goal``, ``seed``, ``speedup`` and
     ``strategy`` (turn arbitration: ``fusion``, ``priority`` or ``average``) are
-    overridden; road following is disabled where the scenario has no road.
+    overridden; where the scenario has no road, road following is disabled and
+    dropped from ``[modes]`` (its weights and exclusive groups). ``namespace``
+    replaces the file's; ``group`` runs every node in that one group process.
+    Raises :class:`~damn.sim.ScenarioError` for an unknown or bad scenario and
+    :class:`~damn.deploy.DeploymentError` when the result does not wire up.
     """
     data = tomllib.loads(path.read_text())
     sc = load_scenario(scenario)
@@ -48,10 +70,57 @@ def build_demo_deployment(
     if strategy is not None:
         overrides["strategy"] = strategy
     if sc.road is None:
+        dropped = set()
         for proc in data.get("process", []):
-            if str(proc.get("entry", "")).endswith((":FollowRoad", ":RoadUtility")):
+            if str(proc.get("entry", "")).endswith(ROAD_ENTRIES):
                 proc["enabled"] = False  # nothing to follow in this scenario
-    return parse_deployment(data, str(path), overrides)
+                dropped.add(str(proc.get("name")))
+        if isinstance(data.get("modes"), dict):
+            data["modes"] = without_behaviors(data["modes"], dropped)
+    dep = parse_deployment(data, str(path), overrides)
+    if namespace is not None:
+        dep = dep.with_namespace(namespace)
+    if group is not None:
+        dep = dep.grouped(group)
+    add_project_paths(path)
+    problems = check_wiring(dep, project_root(path))
+    if problems:
+        raise DeploymentError(
+            f"{path} aimed at {scenario!r} does not wire up:\n  " + "\n  ".join(problems)
+        )
+    return dep
+
+
+def without_behaviors(modes: dict[str, Any], names: set[str]) -> dict[str, Any]:
+    """A ``[modes]`` table (TOML data) without the behaviors ``names``: their weights
+    leave every mode's table, and they leave the exclusive groups (a group left with
+    fewer than two members constrains nothing and goes)."""
+    out = dict(modes)
+    if isinstance(modes.get("table"), dict):
+        out["table"] = {
+            mode: {
+                arbiter: {b: w for b, w in weights.items() if b not in names}
+                if isinstance(weights, dict)
+                else weights
+                for arbiter, weights in arbiters.items()
+            }
+            if isinstance(arbiters, dict)
+            else arbiters
+            for mode, arbiters in modes["table"].items()
+        }
+    if isinstance(modes.get("exclusive"), list):
+        groups = [
+            [b for b in g if b not in names] if isinstance(g, list) else g
+            for g in modes["exclusive"]
+        ]
+        out["exclusive"] = [g for g in groups if not isinstance(g, list) or len(g) > 1]
+    return out
+
+
+def demo_out_dir(namespace: str | None) -> Path:
+    """Where ``damn demo`` writes its pictures, summary and logs: ``out/demo``, or
+    ``out/<namespace>`` for a namespace given (``--ns``), so side-by-side runs keep apart."""
+    return Path("out") / (namespace or "demo")
 
 
 STUCK_S = 3.0
@@ -310,17 +379,20 @@ async def run_demo(
     out: TextIO | None = sys.stdout,
     time_limit_s: float | None = None,
     group: str | None = None,
+    namespace: str | None = None,
 ) -> dict[str, Any]:
     """Run the mission to its end; write the PNGs and summary.json; return the summary.
-    ``group``: every process runs as a node of that one group process."""
+    ``group``: every process runs as a node of that one group process; ``namespace``
+    replaces the template's (two missions side by side on one machine)."""
     dep = build_demo_deployment(
-        template, scenario=scenario, seed=seed, speedup=speedup, strategy=strategy
+        template,
+        scenario=scenario,
+        seed=seed,
+        speedup=speedup,
+        strategy=strategy,
+        namespace=namespace,
+        group=group,
     )
-    if group is not None:
-        dep = dep.grouped(group)
-    problems = check_wiring(dep, project_root(Path(template)))
-    if problems:
-        raise ValueError("demo deployment does not wire up:\n  " + "\n  ".join(problems))
     sc = load_scenario(scenario)
     out_dir.mkdir(parents=True, exist_ok=True)  # noqa: ASYNC240  start-up, before the mission runs: one local mkdir
     sup = Supervisor(

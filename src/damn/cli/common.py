@@ -36,6 +36,9 @@ T = TypeVar("T")
 class _Globals:
     settings: ZenohSettings | None = None
     ns: str = "default"
+    # The namespace the user asked for (--ns, else DAMN_NS), None when neither: it
+    # replaces a deployment file's own namespace (check, up, demo, ...).
+    ns_given: str | None = None
 
 
 G = _Globals()
@@ -65,7 +68,7 @@ def _main(
         typer.Option(
             "--ns",
             help="Namespace (default: DAMN_NS, else the one deployment running here, else "
-            "'default').",
+            "'default'); with a deployment file (check, up, demo), it replaces the file's.",
         ),
     ] = None,
 ) -> None:
@@ -88,7 +91,8 @@ def _main(
             )
         )
     try:
-        G.ns = ns or os.environ.get("DAMN_NS") or _local_namespace() or "default"
+        G.ns_given = ns or os.environ.get("DAMN_NS") or None
+        G.ns = G.ns_given or _local_namespace() or "default"
         Topics(G.ns)
     except ValueError as e:
         fail(str(e))

@@ -127,7 +127,10 @@ def demo(
     ] = None,
     headless: Annotated[bool, typer.Option(help="No live progress lines.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
-    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("out/demo"),
+    out: Annotated[
+        Path | None,
+        typer.Option(help="Output directory (default out/demo; with --ns NS, out/NS)."),
+    ] = None,
     deployment: Annotated[Path, typer.Option(help="Deployment template.")] = Path(
         "deployments/demo.toml"
     ),
@@ -135,10 +138,19 @@ def demo(
     group: Annotated[
         str | None, typer.Option(help="Run every node in this one group process.")
     ] = None,
+    list_scenarios: Annotated[
+        bool, typer.Option("--list", help="List the scenarios and generator families; exit.")
+    ] = False,
 ) -> None:
     """The simulated mission: simulator, behaviors, arbiters and bridge as processes over Zenoh."""
+    if list_scenarios:
+        from damn.sim.files import scenario_catalog
+
+        for name, description in scenario_catalog():
+            typer.echo(f"{name:<22} {description.split('. ', 1)[0].rstrip('.')}")
+        return
     require("viz", "the demo's pictures")  # before the mission, not after it
-    from damn.demo import run_demo
+    from damn.demo import demo_out_dir, run_demo
     from damn.deploy import DeploymentError
     from damn.sim.world import ScenarioError
 
@@ -156,10 +168,11 @@ def demo(
             seed=seed,
             speedup=speedup,
             strategy=strategy,
-            out_dir=out,
+            out_dir=out if out is not None else demo_out_dir(G.ns_given),
             echo_logs=show_logs,
             out=None if (headless or as_json) else sys.stdout,
             group=group,
+            namespace=G.ns_given,
         )
 
     try:

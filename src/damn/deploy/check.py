@@ -80,9 +80,10 @@ def check_wiring(dep: Deployment, base: Path | None = None) -> list[str]:
     return problems
 
 
-def validate(path: str | Path) -> Deployment:
-    """Load and fully check a deployment; raise :class:`DeploymentError` listing problems."""
-    dep = load_deployment(path)
+def validate(path: str | Path, namespace: str | None = None) -> Deployment:
+    """Load and fully check a deployment; raise :class:`DeploymentError` listing problems.
+    ``namespace`` (when given) replaces the file's."""
+    dep = load_deployment(path, namespace=namespace)
     add_project_paths(Path(path))
     problems = check_wiring(dep, project_root(Path(path)))
     if problems:

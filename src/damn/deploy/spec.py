@@ -281,6 +281,14 @@ class Deployment(BaseModel):
         except ValidationError as e:
             raise DeploymentError(_format_errors(f"--group {group}", e, data)) from None
 
+    def with_namespace(self, namespace: str) -> Deployment:
+        """This deployment in ``namespace`` instead of its file's (the global ``--ns`` /
+        ``DAMN_NS``: two copies of one deployment side by side on one machine)."""
+        try:
+            return self.model_copy(update={"namespace": check_name(namespace, "namespace")})
+        except ValueError as e:
+            raise DeploymentError(f"--ns: {e}") from None
+
     def groups_on(self, host: str) -> list[str]:
         """The groups of host ``host``, in the order of their first process."""
         return list(dict.fromkeys(p.group for p in self.processes_on(host) if p.group))
@@ -392,8 +400,11 @@ def parse_deployment(
         raise DeploymentError(_format_errors(source, e, data)) from None
 
 
-def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -> Deployment:
-    """Read and validate a deployment file; raise :class:`DeploymentError` naming the field."""
+def load_deployment(
+    path: str | Path, overrides: dict[str, Any] | None = None, namespace: str | None = None
+) -> Deployment:
+    """Read and validate a deployment file; raise :class:`DeploymentError` naming the field.
+    ``namespace`` (when given) replaces the file's (:meth:`Deployment.with_namespace`)."""
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text())
@@ -414,7 +425,7 @@ def load_deployment(path: str | Path, overrides: dict[str, Any] | None = None) -
         if sec.tls is not None:
             update["tls"] = sec.tls.relative_to(p.parent.resolve())
         dep = dep.model_copy(update={"security": sec.model_copy(update=update)})
-    return dep
+    return dep if namespace is None else dep.with_namespace(namespace)
 
 
 def project_root(deployment_path: Path) -> Path:
