@@ -59,6 +59,11 @@ class Figure5Result:
     decision: dict[str, float]
     contributions: dict[str, float]
     eu: NDArray[np.float64]
+    # World xy (m) of every candidate's rollout, arcs then swerves: (candidates, steps, 2).
+    candidates: NDArray[np.float64]
+    # World xy (m) of the chosen trajectory, the one the picture draws: (steps, 2). A
+    # swerve's is the swerve-and-return rollout, not the arc of its first curvature.
+    path: NDArray[np.float64]
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -81,7 +86,18 @@ def compute_figure5() -> Figure5Result:
     (rep,) = d.reports
     assert core.last_eu is not None
     contributions = {b.name: b.contribution or 0.0 for b in rep.behaviors}
-    return Figure5Result(core, votes, cmd, dict(rep.decision), contributions, core.last_eu)
+    decision = dict(rep.decision)
+    kappa0 = 0.0  # the vehicle drives straight before the decision
+    inflight = core._schedule(0, kappa0)
+    candidates, _ = core.rollouts(POSE, kappa0, inflight, core.plans(core.arcs, core.swerves))
+    chosen = np.array([cmd.curvature])
+    plan = (
+        core.plans(np.zeros(0), chosen) if decision["swerve"] else core.plans(chosen, np.zeros(0))
+    )
+    path, _ = core.rollouts(POSE, kappa0, inflight, plan)
+    return Figure5Result(
+        core, votes, cmd, decision, contributions, core.last_eu, candidates, path[0]
+    )
 
 
 def format_figure5(r: Figure5Result) -> str:
@@ -132,20 +148,15 @@ def render_figure5_png(r: Figure5Result, path: str | os.PathLike[str]) -> None:
         vmax=lim,
         aspect="equal",
     )
-    kappa0 = 0.0
-    inflight = core._schedule(0, kappa0)
-    xy, _ = core.rollouts(POSE, kappa0, inflight, core.plans(core.arcs, core.swerves))
     lo, hi = float(r.eu.min()), float(r.eu.max())
     from matplotlib import colormaps
 
     cmap = colormaps["viridis"]
-    for k in range(xy.shape[0]):
+    for k, xy in enumerate(r.candidates):
         shade = (r.eu[k] - lo) / (hi - lo) if hi > lo else 0.5
-        ground.plot(xy[k, :, 0], xy[k, :, 1], color=cmap(shade), lw=0.8, alpha=0.8)
-    xy_c, _ = core.rollouts(
-        POSE, kappa0, inflight, core.plans(np.array([r.command.curvature]), np.zeros(0))
-    )
-    ground.plot(xy_c[0, :, 0], xy_c[0, :, 1], color="black", lw=2.5, label="chosen")
+        ground.plot(xy[:, 0], xy[:, 1], color=cmap(shade), lw=0.8, alpha=0.8)
+    chosen = "chosen (swerve and return)" if r.decision["swerve"] else "chosen"
+    ground.plot(r.path[:, 0], r.path[:, 1], color="black", lw=2.5, label=chosen)
     ground.plot([POSE.x], [POSE.y], marker=(3, 0, -90), color="black", ms=14)
     ground.set_xlim(-3, 25)
     ground.set_ylim(-9, 9)
