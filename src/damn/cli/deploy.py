@@ -28,7 +28,7 @@ def _load(path: Path) -> Any:
     from damn.deploy import DeploymentError, validate
 
     try:
-        return validate(path)
+        return validate(path, namespace=G.ns_given)  # --ns / DAMN_NS replace the file's
     except DeploymentError as e:
         fail(str(e))
 
@@ -38,9 +38,10 @@ def check(deployment: Annotated[Path, typer.Argument(help="Deployment TOML file.
     """Validate a deployment offline: schema, then wiring (arbiters, spaces, weights)."""
     dep = _load(deployment)
     hosts = sorted({p.host for p in dep.process})
+    given = " (from --ns/DAMN_NS, replacing the file's)" if G.ns_given else ""
     typer.echo(
         f"{deployment}: ok — {len(dep.process)} processes on {', '.join(hosts)}, "
-        f"namespace {dep.namespace!r}{', simulated time' if dep.sim_time else ''}"
+        f"namespace {dep.namespace!r}{given}{', simulated time' if dep.sim_time else ''}"
     )
 
 
@@ -106,7 +107,10 @@ def up(
     reload: Annotated[
         bool, typer.Option(help="Hot-swap a behavior when its source file changes.")
     ] = False,
-    logs: Annotated[Path | None, typer.Option(help="Log directory.")] = None,
+    logs: Annotated[
+        Path | None,
+        typer.Option(help="Log directory (default out/NAME/logs; with --ns NS, out/NS/logs)."),
+    ] = None,
     status_every: Annotated[
         float, typer.Option(help="Print the status table every N seconds (0: never).")
     ] = 10.0,
@@ -139,7 +143,8 @@ def up(
         sup = Supervisor(
             dep,
             host=host,
-            log_dir=logs,
+            # A namespace given (--ns): its own logs, out/NS/logs, beside the file's.
+            log_dir=logs or (Path("out") / dep.namespace / "logs" if G.ns_given else None),
             echo=None if quiet else sys.stdout,
             root=project_root(deployment),
         )

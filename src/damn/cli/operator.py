@@ -24,7 +24,7 @@ def _deployment(path: Path | None) -> Any:
     from damn.deploy import DeploymentError, validate
 
     try:
-        return validate(path)
+        return validate(path, namespace=G.ns_given)
     except DeploymentError as e:
         fail(str(e))
     except FileNotFoundError:
