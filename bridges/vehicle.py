@@ -16,18 +16,17 @@ Run it as ``damn run bridges.vehicle:VehicleBridge --name bridge --params
   ``ros2-rclpy`` extra); both on ``topic`` (``"cmd_vel"``) in ``domain_id``, with
   optional ``odom_topic``.
 
-A ``module:Class`` entry names any other driver. A driver with a
-``check_bridge(bridge)`` method is asked, once the bridge is built, whether it
-can work with the bridge's settings (the MAVLink driver refuses ``rate_hz`` <= 2
-for PX4), so a bad combination fails with a one-line error before anything runs.
+A ``module:Class`` entry names any other driver. What a driver implements, and
+its optional hooks (``check_bridge``, ``info``), is :class:`damn.bridge.Driver`;
+it sees the bridge as a :class:`damn.bridge.VehicleDriverContext`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import ClassVar
 
-from damn.bridge import BridgeState, Driver, Limits
+from damn.bridge import BridgeState, Driver, Limits, VehicleDriverContext
 from damn.bridge import VehicleBridge as _BridgeBase
 
 DRIVERS: dict[str, str] = {
@@ -42,13 +41,15 @@ class VehicleBridge(_BridgeBase):
 
     drivers: ClassVar[Mapping[str, str]] = DRIVERS
 
-    def __init__(self, name: str, **params: Any) -> None:
-        super().__init__(name, **params)
-        check = getattr(self.driver, "check_bridge", None)
-        if callable(check):
-            check(self)  # ValueError naming the parameter
-
 
 VehicleBridgeNode = VehicleBridge
 
-__all__ = ["DRIVERS", "BridgeState", "Driver", "Limits", "VehicleBridge", "VehicleBridgeNode"]
+__all__ = [
+    "DRIVERS",
+    "BridgeState",
+    "Driver",
+    "Limits",
+    "VehicleBridge",
+    "VehicleBridgeNode",
+    "VehicleDriverContext",
+]

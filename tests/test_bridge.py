@@ -22,7 +22,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from damn.bridge import BridgeState, Limits, VehicleBridge
+from damn.bridge import BridgeState, Limits, VehicleBridge, VehicleDriverContext
 from damn.bus import Bus
 from damn.clock import NS, ManualClock
 from damn.messages import Codec, DriveCommand, EStop, NodeStatus, Pose2D, VehicleState
@@ -94,9 +94,11 @@ class RecordingDriver:
     states: list[VehicleState] = field(default_factory=list)
     opened: bool = False
     closed: bool = False
+    ctx: VehicleDriverContext | None = None
 
-    async def open(self, bridge: VehicleBridge) -> None:
+    async def open(self, ctx: VehicleDriverContext) -> None:
         self.opened = True
+        self.ctx = ctx
 
     def send(self, curvature: float, speed: float, now_ns: int) -> None:
         self.sends.append((now_ns, curvature, speed))
@@ -189,6 +191,27 @@ async def test_idle_bridge_commands_stop_every_cycle() -> None:
         await r.tick(5)
         assert [s[2] for s in r.driver.sends] == [0.0] * 6
         assert r.bridge.state.mode == "idle"
+
+
+async def test_the_driver_sees_the_bridge_through_its_context() -> None:
+    async with rig(max_speed=1.5) as r:
+        ctx = r.driver.ctx
+        assert isinstance(ctx, VehicleDriverContext)
+        b = r.bridge
+        assert (ctx.name, ctx.log, ctx.clock, ctx.bus) == (b.name, b.log, r.clock, b.bus)
+        assert (ctx.topics, ctx.role, ctx.limits, ctx.rate_hz) == (
+            b.topics,
+            "bridge",
+            b.limits,
+            RATE,
+        )
+        assert ctx.limits.max_speed == 1.5
+        assert ctx.status().name == "b"
+        assert ctx.status().info["driver"] == "RecordingDriver"
+        assert not ctx.handed_over()
+        b.handed_over = True  # read when the driver asks, not when it opened
+        assert ctx.handed_over()
+        b.handed_over = False
 
 
 async def test_watchdog_stops_after_deadline_keeps_stopping_and_resumes() -> None:

@@ -43,10 +43,13 @@ from bridges.emulators.autopilot import (
     px4_mode,
 )
 
-from damn.bridge import Limits
+from damn.bridge import Limits, VehicleDriverContext
+from damn.bus import Bus
 from damn.clock import SystemClock
-from damn.messages import VehicleState
+from damn.messages import NodeStatus, VehicleState
 from damn.node import make_node
+from damn.topics import Topics
+from damn.transport import MemoryNetwork, MemoryTransport
 
 from .conftest import wait_for
 from .harness import open_cluster
@@ -103,15 +106,20 @@ def test_px4_needs_more_than_2_hz_from_the_bridge() -> None:
 # =========================================================================== in-process rig
 
 
-class FakeBridge:
-    """What the driver reads of its bridge: a clock, the limits, the rate, the hand-over flag."""
-
-    def __init__(self) -> None:
-        self.name = "bridge"
-        self.clock = SystemClock()
-        self.limits = Limits(max_accel=1.0)
-        self.rate_hz = 1.0 / PERIOD
-        self.handed_over = False
+def driver_context() -> VehicleDriverContext:
+    """What the driver reads of its bridge: a clock, the limits, the rate, the hand-over
+    flag, and a bus (in memory) for its re-engagement queryable."""
+    return VehicleDriverContext(
+        name="bridge",
+        log=logging.getLogger("test.mavlink"),
+        clock=SystemClock(),
+        bus=Bus(MemoryTransport(MemoryNetwork())),
+        topics=Topics("t"),
+        role="bridge",
+        limits=Limits(max_accel=1.0),
+        rate_hz=1.0 / PERIOD,
+        status=lambda: NodeStatus(name="bridge", role="bridge", host="test", pid=0, started_ns=0),
+    )
 
 
 class Driving:
@@ -121,7 +129,7 @@ class Driving:
         self.emu = emu
         params.setdefault("retry_s", 0.5)
         self.drv = MavlinkDriver(connection=emu.connection, heartbeat_hz=5.0, **params)
-        self.bridge = FakeBridge()
+        self.bridge = driver_context()
         self.command: tuple[float, float] | None = (0.0, 0.0)  # None: the bridge stalls
         self.states: list[VehicleState] = []
 
@@ -141,7 +149,7 @@ class Driving:
 @contextlib.asynccontextmanager
 async def driving(emu: RoverAutopilot, **params: Any) -> AsyncIterator[Driving]:
     d = Driving(emu, **params)
-    await d.drv.open(d.bridge)  # type: ignore[arg-type]
+    await d.drv.open(d.bridge)
     task = asyncio.get_running_loop().create_task(d.cycle())
     try:
         yield d

@@ -94,7 +94,7 @@ from damn.geometry import wrap_angle
 from damn.messages import Pose2D, VehicleState
 
 if TYPE_CHECKING:
-    from damn.bridge import VehicleBridge
+    from damn.bridge import VehicleDriverContext
     from damn.transport.base import Closeable
 
 log = logging.getLogger("damn.bridge.mavlink")
@@ -282,7 +282,7 @@ class MavlinkDriver:
         self.mav_frame = MAV_FRAME_LOCAL_NED if px4 else MAV_FRAME_BODY_NED
         self.type_mask = PX4_TYPE_MASK_VELOCITY if px4 else TYPE_MASK_VELOCITY_YAW_RATE
 
-        self._bridge: VehicleBridge | None = None
+        self._ctx: VehicleDriverContext | None = None
         self._conn: Any = None
         self._out: queue.Queue[tuple[Any, ...]] = queue.Queue(maxsize=64)
         self._stop = threading.Event()
@@ -415,9 +415,9 @@ class MavlinkDriver:
 
     # ------------------------------------------------------------------ loop side
 
-    async def open(self, bridge: VehicleBridge) -> None:
-        self._bridge = bridge
-        self.check_bridge(bridge)
+    async def open(self, ctx: VehicleDriverContext) -> None:
+        self._ctx = ctx
+        self.check_bridge(ctx)
         os.environ["MAVLINK20"] = "1"  # before the dialect loads: both threads speak v2
         from pymavlink import mavutil  # type: ignore[import-untyped]
 
@@ -437,9 +437,7 @@ class MavlinkDriver:
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
-        bus = getattr(bridge, "bus", None)
-        if bus is not None:
-            self._engage_q = bus.transport.queryable(self.engage_key(bridge), self._on_engage)
+        self._engage_q = ctx.bus.transport.queryable(self.engage_key(ctx), self._on_engage)
         log.info(
             "MAVLink on %s as system %d (%s, %s)",
             self.connection,
@@ -449,9 +447,9 @@ class MavlinkDriver:
         )
 
     @staticmethod
-    def engage_key(bridge: Any) -> str:
+    def engage_key(ctx: VehicleDriverContext) -> str:
         """``damn/<ns>/engage/<role>/<name>``: the bridge's re-engagement queryable."""
-        return f"{bridge.topics.prefix}/engage/{bridge.role}/{bridge.name}"
+        return f"{ctx.topics.prefix}/engage/{ctx.role}/{ctx.name}"
 
     def _on_engage(self, _key: str, payload: bytes) -> bytes:
         """The queryable (on the loop): engage, answer the bridge's status."""
@@ -459,8 +457,8 @@ class MavlinkDriver:
 
         who = payload.decode(errors="replace").strip() if payload else ""
         self.engage(f"query ({who})" if who else "query")
-        assert self._bridge is not None
-        return encode(self._bridge.status())
+        assert self._ctx is not None
+        return encode(self._ctx.status())
 
     def send(self, curvature: float, speed: float, now_ns: int) -> None:
         if self._conn is None:
@@ -492,12 +490,11 @@ class MavlinkDriver:
     def _ramped(self, speed: float, now_ns: int) -> float:
         """Cap ``|speed|`` at ``max_accel`` times the time since motion became allowed (plus a
         period, the bridge's own first step), so motion resumes from a standstill."""
-        bridge = self._bridge
-        limits = getattr(bridge, "limits", None)
-        accel = getattr(limits, "max_accel", None)
-        if accel is None or self._allowed_since_ns is None:
+        ctx = self._ctx
+        accel = None if ctx is None else ctx.limits.max_accel
+        if ctx is None or accel is None or self._allowed_since_ns is None:
             return speed
-        period = 1.0 / float(getattr(bridge, "rate_hz", 20.0))
+        period = 1.0 / ctx.rate_hz
         cap = accel * ((now_ns - self._allowed_since_ns) / 1e9 + period)
         return math.copysign(min(abs(speed), cap), speed)
 
@@ -526,14 +523,14 @@ class MavlinkDriver:
         return speed * math.cos(self._psi_ref), speed * math.sin(self._psi_ref), yaw_rate
 
     def poll_state(self) -> VehicleState | None:
-        if self._bridge is None:
+        if self._ctx is None:
             return None
         with self._lock:
             if self._tel.version == self._polled_version:
                 return None
             self._polled_version = self._tel.version
             age_ns = time.monotonic_ns() - self._tel.rx_mono_ns
-            return self._tel.state(self._bridge.clock.now_ns() - max(0, age_ns), self.frame)
+            return self._tel.state(self._ctx.clock.now_ns() - max(0, age_ns), self.frame)
 
     async def close(self) -> None:
         if self._engage_q is not None:
@@ -542,7 +539,7 @@ class MavlinkDriver:
         if self._conn is None:
             return
         tx = [t for t in self._threads if t.name == "mavlink-tx"]
-        if self._bridge is None or not self._bridge.handed_over:  # else a replacement drives
+        if self._ctx is None or not self._ctx.handed_over():  # else a replacement drives
             self._put(("stop",))
         self._put(("quit",))
         for th in tx:

@@ -64,7 +64,7 @@ from damn.messages import Pose2D, VehicleState
 
 if TYPE_CHECKING:
     from bridges.drivers.rmw_zenoh import RmwNode, RmwPublisher, RmwSubscription
-    from damn.bridge import VehicleBridge
+    from damn.bridge import VehicleDriverContext
     from damn.transport.base import RawPublisher, RawSubscription
 
 log = logging.getLogger("damn.bridge.ros2")
@@ -528,7 +528,7 @@ class Ros2Driver:
         self.zenoh_connect = zenoh_connect
         self.zenoh_listen = zenoh_listen
         self.zenoh_config = zenoh_config
-        self._bridge: VehicleBridge | None = None
+        self._ctx: VehicleDriverContext | None = None
         self._store: Any = None
         self._pub: RawPublisher | None = None
         self._odom: RawSubscription | None = None
@@ -556,8 +556,8 @@ class Ros2Driver:
 
     # ------------------------------------------------------------------ lifecycle
 
-    async def open(self, bridge: VehicleBridge) -> None:
-        self._bridge = bridge
+    async def open(self, ctx: VehicleDriverContext) -> None:
+        self._ctx = ctx
         if self._rclpy is not None:
             await asyncio.to_thread(self._rclpy.start)
             self._rclpy_open = True
@@ -566,9 +566,9 @@ class Ros2Driver:
         if self.via == "rmw_zenoh":
             await asyncio.to_thread(self._open_rmw)
             return
-        self._pub = bridge.bus.transport.publisher(self.key, kind="command")
+        self._pub = ctx.bus.transport.publisher(self.key, kind="command")
         if self.odom_key:
-            self._odom = bridge.bus.transport.subscribe(self.odom_key, delivery="latest")
+            self._odom = ctx.bus.transport.subscribe(self.odom_key, delivery="latest")
 
     def _open_rmw(self) -> None:
         from bridges.drivers import rmw_zenoh as rz
@@ -627,7 +627,7 @@ class Ros2Driver:
         self.sent += 1
 
     def poll_state(self) -> VehicleState | None:
-        if self._bridge is None:
+        if self._ctx is None:
             return None
         msg: Any = None
         data: bytes | None = None
@@ -650,7 +650,7 @@ class Ros2Driver:
         try:
             if msg is None:
                 msg = self._store.deserialize_cdr(data, ODOMETRY)
-            state = odometry_to_state(msg, self._bridge.clock.now_ns(), self.frame)
+            state = odometry_to_state(msg, self._ctx.clock.now_ns(), self.frame)
             state.check()
         except Exception as e:  # garbage from the network: count, log rarely, drop
             self.odom_bad += 1
@@ -666,10 +666,10 @@ class Ros2Driver:
         return str(self.odom_key or self.odom_topic)
 
     def _handed_over(self) -> bool:
-        return self._bridge is not None and self._bridge.handed_over
+        return self._ctx is not None and self._ctx.handed_over()
 
     def _stop_now_ns(self) -> int:
-        return self._bridge.clock.now_ns() if self._bridge is not None else time.time_ns()
+        return self._ctx.clock.now_ns() if self._ctx is not None else time.time_ns()
 
     async def close(self) -> None:
         last_stop = not self._handed_over()  # a replacement drives: no last stop from here

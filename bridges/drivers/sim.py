@@ -19,10 +19,12 @@ import math
 from collections.abc import Callable
 from typing import Any, ClassVar, Generic, TypeVar
 
-from damn.bus import Publisher, Subscription
+from damn.bus import Bus, Publisher, Subscription
 from damn.clock import NS
+from damn.gate import DriverContext
 from damn.messages import DriveCommand, Message, Pose2D, VehicleState
 from damn.node import Node
+from damn.topics import Topics
 
 C = TypeVar("C", bound=Message)
 S = TypeVar("S", bound=Message)
@@ -38,28 +40,31 @@ class HwLink(Generic[C, S]):
 
     def __init__(self, *, device: str) -> None:
         self.device = device
-        self._bridge: Any = None
+        self._ctx: DriverContext | None = None
         self._pub: Publisher[C] | None = None
         self._sub: Subscription[S] | None = None
         self._seq = 0
         self.states_in = 0
 
     async def open(self, bridge: Any) -> None:
-        self._bridge = bridge
-        t = bridge.topics
-        self._pub = bridge.bus.publisher(
-            t.hw(self.device, "cmd"), self.command_type, kind="command"
-        )
-        self._sub = bridge.bus.subscribe(
-            t.hw(self.device, "state"), self.state_type, delivery="latest"
+        """Publish on ``hw/<device>/cmd``, subscribe to ``hw/<device>/state``. ``bridge``
+        is anything with a bus and topics besides a :class:`DriverContext`'s fields: a
+        :class:`~damn.bridge.VehicleDriverContext`, or a bridge node (the head bridge's);
+        only its :class:`DriverContext` is kept."""
+        self._ctx = DriverContext.of(bridge)
+        bus: Bus = bridge.bus
+        topics: Topics = bridge.topics
+        self._pub = bus.publisher(topics.hw(self.device, "cmd"), self.command_type, kind="command")
+        self._sub = bus.subscribe(
+            topics.hw(self.device, "state"), self.state_type, delivery="latest"
         )
 
     def _publish(self, make: Callable[[str, int], C]) -> None:
         """Publish ``make(source, seq)`` (a no-op before ``open`` or after ``close``)."""
-        if self._pub is None or self._bridge is None:
+        if self._pub is None or self._ctx is None:
             return
         self._seq += 1
-        self._pub.publish(make(self._bridge.name, self._seq))
+        self._pub.publish(make(self._ctx.name, self._seq))
 
     def poll_state(self) -> S | None:
         if self._sub is None:
@@ -101,9 +106,10 @@ class SimDriver(HwLink[DriveCommand, VehicleState]):
         )
 
     async def close(self) -> None:
-        if self._pub is not None and self._bridge is not None and not self._bridge.handed_over:
+        ctx = self._ctx
+        if self._pub is not None and ctx is not None and not ctx.handed_over():
             # A last stop (unless a replacement drives: then no last command from here).
-            self.send(self._k, 0.0, self._bridge.clock.now_ns())
+            self.send(self._k, 0.0, ctx.clock.now_ns())
         await super().close()
 
 

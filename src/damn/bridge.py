@@ -49,16 +49,18 @@ the driver's constructor.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import msgspec
 
-from damn.bus import Subscription
+from damn.bus import Bus, Subscription
 from damn.gate import BridgeCounters as BridgeCounters
-from damn.gate import GatedBridge, GateMode, finite
+from damn.gate import DriverContext, GatedBridge, GateMode, finite
 from damn.geometry import toward
-from damn.messages import DriveCommand, VehicleState
+from damn.messages import DriveCommand, NodeStatus, VehicleState
+from damn.topics import Topics
 
 BridgeMode = GateMode
 """``idle``: no command yet (or since the last e-stop release); ``driving``:
@@ -70,22 +72,47 @@ stale; ``estop``: an e-stop is latched."""
 class Driver(Protocol):
     """What a vehicle bridge needs from a controller-specific driver.
 
-    ``__init__`` is pure configuration (no I/O). ``open`` runs once in the
-    bridge's ``setup`` (it must not block the event loop; drivers with blocking
-    I/O use their own thread). ``send`` is called once per control cycle and
-    must never block. ``poll_state`` returns the newest measured state not
-    returned before, or None. ``close`` must leave the vehicle commanded to
-    stop where the protocol allows, and must be safe to call after a failed
-    or missing ``open``.
+    Required, in the order the bridge calls them:
+
+    - ``__init__(**params)``: pure configuration (no I/O); every bridge parameter
+      that is not the bridge's own. A bad value raises ``ValueError`` naming it.
+    - ``open(ctx)``: once, in the bridge's ``setup``, with the
+      :class:`VehicleDriverContext` (the only view of the bridge a driver gets;
+      keep it). Must not block the event loop (drivers with blocking I/O use
+      their own thread).
+    - ``send(curvature, speed, now_ns)``: once per send of the gate (every
+      control cycle, plus one per accepted command with ``on_arrival``), already
+      checked and limited; must never block. Exceptions are counted
+      (``driver_errors``) and logged, and the next send goes on.
+    - ``poll_state()``: every control cycle; the newest measured state not
+      returned before, or None.
+    - ``close()``: once, in ``teardown`` (after the gate's last stop, if it was
+      driving); must leave the vehicle commanded to stop where the protocol allows
+      (unless ``ctx.handed_over()``: a replacement drives, leave it alone), and
+      must be safe to call after a failed or missing ``open``.
+
+    Optional hooks (looked up with ``getattr``; a driver without them is fine):
+
+    - ``check_bridge(bridge)``: once, when the :class:`VehicleBridge` is built
+      (before anything runs), with the bridge node; it may read ``rate_hz`` and
+      ``limits`` and raises ``ValueError`` naming the parameter when it cannot
+      work with them (the MAVLink driver refuses ``rate_hz`` <= 2 for PX4).
+    - ``info()``: on every status request; ``{name: value}`` shown as
+      ``driver.<name>`` in the bridge's NodeStatus info (an exception is shown as
+      ``driver.info_error``, never fails the status).
     """
 
-    async def open(self, bridge: VehicleBridge) -> None: ...
+    async def open(self, ctx: VehicleDriverContext) -> None: ...
 
     def send(self, curvature: float, speed: float, now_ns: int) -> None: ...
 
     def poll_state(self) -> VehicleState | None: ...
 
     async def close(self) -> None: ...
+
+
+VehicleDriver = Driver
+"""The vehicle driver protocol (:class:`Driver`), by its longer name."""
 
 
 def _check_limit(name: str, value: float | None, *, optional: bool = False) -> None:
@@ -144,6 +171,27 @@ class Limits:
             decel = self.decel
             v = toward(pv, tv, None if decel is None else decel * dt)
         return k, v
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleDriverContext(DriverContext):
+    """The vehicle bridge as its driver sees it: a :class:`~damn.gate.DriverContext`
+    (``name``, ``log``, ``clock``, ``handed_over()``) plus what vehicle drivers read.
+    Built once by :meth:`VehicleBridge.driver_context`, in ``setup``."""
+
+    bus: Bus
+    """The bridge's bus: typed publishers and subscriptions (the simulator's ``hw``
+    keys), ``bus.transport`` for raw bytes (CDR ``cmd_vel``) and queryables."""
+    topics: Topics
+    """The bridge's key expressions (``topics.hw(...)``, ``topics.prefix``)."""
+    role: str
+    """The bridge's role (``"bridge"``): with ``name``, the node's own keys."""
+    limits: Limits
+    """The bridge's command limits (a driver may ramp as the bridge does)."""
+    rate_hz: float
+    """The bridge's control cycle (Hz): ``send`` comes at least this often while open."""
+    status: Callable[[], NodeStatus]
+    """The bridge's NodeStatus now (a driver answering a query with it)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,6 +283,24 @@ class VehicleBridge(GatedBridge[DriveCommand, VehicleState, Driver]):
         )
         self.driver_name, self.driver = self.make_driver(driver, driver_params)
         self._stopped = DriveCommand(source=self.name, seq=0, stamp_ns=0, curvature=0.0, speed=0.0)
+        check = getattr(self.driver, "check_bridge", None)
+        if callable(check):
+            check(self)  # ValueError naming the parameter, before anything runs
+
+    def driver_context(self) -> VehicleDriverContext:
+        """What the driver's ``open`` gets: this bridge's :class:`VehicleDriverContext`."""
+        return VehicleDriverContext(
+            name=self.name,
+            log=self.log,
+            clock=self.clock,
+            handed_over=lambda: self.handed_over,
+            bus=self.bus,
+            topics=self.topics,
+            role=self.role,
+            limits=self.limits,
+            rate_hz=self.rate_hz,
+            status=self.status,
+        )
 
     @property
     def state(self) -> BridgeState:

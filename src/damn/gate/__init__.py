@@ -23,7 +23,7 @@ live here once, generic over the command type ``C``:
 The package by concept: :mod:`damn.gate.policy` (:class:`GatePolicy`, :data:`GateMode`,
 :class:`GateState`, the counters, :func:`finite`), :mod:`damn.gate.safety`
 (:class:`SafetyGate`), :mod:`damn.gate.drivers` (:class:`BridgeDriver`,
-:class:`CommandDriver`), :mod:`damn.gate.runtime` (:class:`GatedBridge`,
+:class:`CommandDriver`, :class:`DriverContext`), :mod:`damn.gate.runtime` (:class:`GatedBridge`,
 :data:`ENV_STANDBY`). Every name is importable from ``damn.gate``.
 
 The rules (:class:`SafetyGate`):
@@ -56,7 +56,7 @@ transition is logged (``mode <old> -> <new> (<reason>)``).
 
 from __future__ import annotations
 
-from damn.gate.drivers import BridgeDriver, CommandDriver, check_driver
+from damn.gate.drivers import BridgeDriver, CommandDriver, DriverContext, check_driver
 from damn.gate.policy import (
     BridgeCounters,
     GateCounters,
@@ -74,6 +74,7 @@ __all__ = [
     "BridgeCounters",
     "BridgeDriver",
     "CommandDriver",
+    "DriverContext",
     "GateCounters",
     "GateMode",
     "GatePolicy",

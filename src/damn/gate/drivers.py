@@ -1,4 +1,4 @@
-"""What a :class:`~damn.gate.runtime.GatedBridge` needs from a driver: the driver protocols.
+"""What a :class:`~damn.gate.runtime.GatedBridge` and its driver know of each other.
 
 :class:`BridgeDriver` is the life cycle every driver has (``open``,
 ``poll_state``, ``close``); :class:`CommandDriver` adds ``send(command,
@@ -6,11 +6,23 @@ now_ns)`` with the gate's command message as it is. A bridge with its own
 driver interface (:class:`damn.bridge.Driver`, :class:`damn.pantilt.HeadDriver`)
 refines them. :func:`check_driver` is the check a bridge makes on a driver it
 builds or is given.
+
+:class:`DriverContext` is what a driver may use of its bridge: the bridge's
+name (task names, log lines), its logger, its clock (state stamps, a poll
+loop), and whether a replacement bridge has taken over the device (then close
+leaves the device as it is). A driver keeps ``DriverContext.of(bridge)`` from
+``open``; a bridge whose drivers need more hands them a subclass
+(:class:`damn.bridge.VehicleDriverContext`). Tests build a context directly.
 """
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
+
+from damn.clock import Clock
 
 S_co = TypeVar("S_co", covariant=True)
 C_contra = TypeVar("C_contra", contravariant=True)
@@ -48,3 +60,33 @@ def check_driver(drv: object, what: str) -> None:
     for method in ("open", "send", "poll_state", "close"):
         if not callable(getattr(drv, method, None)):
             raise ValueError(f"driver {what!r} has no {method}() method")
+
+
+def _never() -> bool:
+    return False
+
+
+@dataclass(frozen=True, slots=True)
+class DriverContext:
+    """The bridge as its driver sees it (frozen: a driver cannot change its bridge)."""
+
+    name: str
+    """The bridge's name: names the driver's task and its log lines."""
+    log: logging.Logger
+    clock: Clock
+    """The bridge's clock: stamps every measured state and paces a polling driver."""
+    handed_over: Callable[[], bool] = _never
+    """True once a replacement bridge drives the device: close leaves it as it is."""
+
+    @classmethod
+    def of(cls, bridge: Any) -> DriverContext:
+        """The context of a bridge node (``name``, ``log``, ``clock``, ``handed_over``),
+        or ``bridge`` itself when it already is one (of any subclass)."""
+        if isinstance(bridge, DriverContext):
+            return bridge
+        return DriverContext(
+            name=str(bridge.name),
+            log=bridge.log,
+            clock=bridge.clock,
+            handed_over=lambda: bool(getattr(bridge, "handed_over", False)),
+        )

@@ -108,6 +108,13 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         """Hand ``cmd`` (already checked and limited) to the driver; must not block.
         Exceptions are counted (``driver_errors``) and logged."""
 
+    def driver_context(self) -> Any:
+        """What the driver's ``open`` receives, once, in ``setup`` (the bus and the clock
+        exist by then). Default: this node, of which a driver keeps
+        :meth:`DriverContext.of <damn.gate.drivers.DriverContext.of>`; a bridge whose
+        drivers need more returns a :class:`~damn.gate.drivers.DriverContext` subclass."""
+        return self
+
     def describe_limits(self) -> object:
         """The limits, for the start-up log line."""
         return "none"
@@ -189,7 +196,7 @@ class GatedBridge(Node, GatePolicy[CM], Generic[CM, SM, D]):
         self._handover: Subscription[Handover] = self.bus.subscribe(
             self.topics.handover(self.role, self.name), Handover, delivery="fifo"
         )
-        await self.driver.open(self)
+        await self.driver.open(self.driver_context())
         if not self.standby:
             self.gate.open(started)
         self.log.info(
