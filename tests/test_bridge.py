@@ -91,6 +91,8 @@ class RecordingDriver:
     """Records every send; hands out queued states."""
 
     sends: list[tuple[int, float, float]] = field(default_factory=list)
+    commands: list[DriveCommand] = field(default_factory=list)
+    """Every command sent, as the driver got it."""
     states: list[VehicleState] = field(default_factory=list)
     opened: bool = False
     closed: bool = False
@@ -100,8 +102,9 @@ class RecordingDriver:
         self.opened = True
         self.ctx = ctx
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
-        self.sends.append((now_ns, curvature, speed))
+    def send(self, command: DriveCommand, now_ns: int) -> None:
+        self.sends.append((now_ns, command.curvature, command.speed))
+        self.commands.append(command)
 
     def poll_state(self) -> VehicleState | None:
         return self.states.pop(0) if self.states else None
@@ -241,6 +244,21 @@ async def test_watchdog_stops_after_deadline_keeps_stopping_and_resumes() -> Non
         assert r.driver.last == (-0.05, 0.8)
         await r.tick(20)
         assert r.bridge.counters.stops_by_watchdog == 2
+
+
+async def test_the_driver_gets_the_arbiters_command_or_the_bridges_own_stop() -> None:
+    async with rig(deadline_s=0.5) as r:
+        first = r.driver.commands[0]  # the idle stop before any command
+        assert (first.source, first.seq, first.stamp_ns, first.speed) == ("b", 0, 0, 0.0)
+        await r.drive(0.1, 1.0)
+        await r.tick()
+        cmd = r.driver.commands[-1]
+        assert (cmd.source, cmd.seq, cmd.curvature, cmd.speed) == ("arb", r.seq, 0.1, 1.0)
+        await r.tick(11)  # stale: the watchdog's stop comes from the bridge, curvature held
+        stop = r.driver.commands[-1]
+        assert r.bridge.state.mode == "watchdog_stop"
+        assert (stop.source, stop.seq, stop.stamp_ns) == ("b", 0, 0)
+        assert (stop.curvature, stop.speed) == (0.1, 0.0)
 
 
 async def test_steady_commands_never_trip_the_watchdog() -> None:

@@ -46,7 +46,7 @@ from bridges.emulators.autopilot import (
 from damn.bridge import Limits, VehicleDriverContext
 from damn.bus import Bus
 from damn.clock import SystemClock
-from damn.messages import NodeStatus, VehicleState
+from damn.messages import DriveCommand, NodeStatus, VehicleState
 from damn.node import make_node
 from damn.topics import Topics
 from damn.transport import MemoryNetwork, MemoryTransport
@@ -136,7 +136,10 @@ class Driving:
     async def cycle(self) -> None:
         while True:
             if self.command is not None:
-                self.drv.send(*self.command, self.bridge.clock.now_ns())
+                k, v = self.command
+                now = self.bridge.clock.now_ns()
+                cmd = DriveCommand(source="arb", seq=1, stamp_ns=now, curvature=k, speed=v)
+                self.drv.send(cmd, now)
             st = self.drv.poll_state()
             if st is not None:
                 self.states.append(st)

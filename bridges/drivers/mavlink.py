@@ -91,7 +91,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 from damn.geometry import wrap_angle
-from damn.messages import Pose2D, VehicleState
+from damn.messages import DriveCommand, Pose2D, VehicleState
 
 if TYPE_CHECKING:
     from damn.bridge import VehicleDriverContext
@@ -460,9 +460,13 @@ class MavlinkDriver:
         assert self._ctx is not None
         return encode(self._ctx.status())
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
+    def send(self, command: DriveCommand, now_ns: int) -> None:
+        """One setpoint for ``command``'s curvature (1/m) and speed (m/s), queued for the tx
+        thread: a stop unless motion is allowed (engaged, guided, armed), ramped from a
+        standstill when motion becomes allowed. Never blocks."""
         if self._conn is None:
             return
+        curvature, speed = command.curvature, command.speed
         allowed, _why = self.motion_allowed()
         if allowed and speed < 0 and self.autopilot == "px4":
             allowed = False  # reverse is not sent to PX4 (its rovers steer toward the velocity)

@@ -60,7 +60,7 @@ import threading
 import time
 from typing import TYPE_CHECKING, Any, Literal
 
-from damn.messages import Pose2D, VehicleState
+from damn.messages import DriveCommand, Pose2D, VehicleState
 
 if TYPE_CHECKING:
     from bridges.drivers.rmw_zenoh import RmwNode, RmwPublisher, RmwSubscription
@@ -611,7 +611,10 @@ class Ros2Driver:
             self._store, self.message, speed, speed * curvature, now_ns, self.frame_id
         )
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
+    def send(self, command: DriveCommand, now_ns: int) -> None:
+        """``command`` as a Twist (linear.x = speed m/s, angular.z = speed * curvature
+        rad/s, REP-103), stamped ``now_ns`` in a TwistStamped. Never blocks."""
+        curvature, speed = command.curvature, command.speed
         if self._rclpy is not None:
             if self._rclpy_open:
                 self._rclpy.post(speed, speed * curvature, now_ns)

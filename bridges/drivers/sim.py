@@ -19,6 +19,8 @@ import math
 from collections.abc import Callable
 from typing import Any, ClassVar, Generic, TypeVar
 
+import msgspec
+
 from damn.bus import Bus, Publisher, Subscription
 from damn.clock import NS
 from damn.gate import DriverContext
@@ -95,13 +97,15 @@ class SimDriver(HwLink[DriveCommand, VehicleState]):
 
     def __init__(self, *, device: str = "vehicle") -> None:
         super().__init__(device=device)
-        self._k = 0.0
+        self._k = 0.0  # the last curvature sent (1/m): held by the last stop
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
-        self._k = curvature
+    def send(self, command: DriveCommand, now_ns: int) -> None:
+        """Publish ``command``'s curvature and speed on ``hw/<device>/cmd``, from this
+        bridge (source its name, the driver's own seq, stamped ``now_ns``)."""
+        self._k = command.curvature
         self._publish(
-            lambda source, seq: DriveCommand(
-                source=source, seq=seq, stamp_ns=now_ns, curvature=curvature, speed=speed
+            lambda source, seq: msgspec.structs.replace(
+                command, source=source, seq=seq, stamp_ns=now_ns
             )
         )
 
@@ -109,7 +113,9 @@ class SimDriver(HwLink[DriveCommand, VehicleState]):
         ctx = self._ctx
         if self._pub is not None and ctx is not None and not ctx.handed_over():
             # A last stop (unless a replacement drives: then no last command from here).
-            self.send(self._k, 0.0, ctx.clock.now_ns())
+            now = ctx.clock.now_ns()
+            stop = DriveCommand(source=ctx.name, seq=0, stamp_ns=now, curvature=self._k, speed=0.0)
+            self.send(stop, now)
         await super().close()
 
 

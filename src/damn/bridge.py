@@ -3,7 +3,7 @@
 A :class:`VehicleBridge` is the one process allowed to move the vehicle. It
 subscribes to the combined command ``cmd/drive`` (:class:`DriveCommand`) and to
 ``estop`` (:class:`EStop`), and on every control cycle (``rate_hz`` on the
-node clock, so simulated time works) it hands exactly one ``(curvature, speed)``
+node clock, so simulated time works) it hands exactly one :class:`DriveCommand`
 to a :class:`Driver`, which talks to the real controller (the simulator's
 hardware interface, MAVLink, ROS 2 ``cmd_vel``, ...). The safety logic is the
 generic :class:`damn.gate.SafetyGate` (shared with other bridges), independent
@@ -80,10 +80,14 @@ class Driver(Protocol):
       :class:`VehicleDriverContext` (the only view of the bridge a driver gets;
       keep it). Must not block the event loop (drivers with blocking I/O use
       their own thread).
-    - ``send(curvature, speed, now_ns)``: once per send of the gate (every
-      control cycle, plus one per accepted command with ``on_arrival``), already
-      checked and limited; must never block. Exceptions are counted
-      (``driver_errors``) and logged, and the next send goes on.
+    - ``send(command, now_ns)``: once per send of the gate (every control
+      cycle, plus one per accepted command with ``on_arrival``), with the
+      :class:`DriveCommand` to carry out, already checked and limited (its
+      ``curvature`` and ``speed`` are what to command; ``source``, ``seq`` and
+      ``stamp_ns`` are the arbiter's, or, for a stop the bridge makes itself, see
+      :meth:`VehicleBridge.safe_command`); ``now_ns`` is the bridge clock at the
+      send. Must never block. Exceptions are counted (``driver_errors``) and
+      logged, and the next send goes on.
     - ``poll_state()``: every control cycle; the newest measured state not
       returned before, or None.
     - ``close()``: once, in ``teardown`` (after the gate's last stop, if it was
@@ -104,7 +108,7 @@ class Driver(Protocol):
 
     async def open(self, ctx: VehicleDriverContext) -> None: ...
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None: ...
+    def send(self, command: DriveCommand, now_ns: int) -> None: ...
 
     def poll_state(self) -> VehicleState | None: ...
 
@@ -326,10 +330,13 @@ class VehicleBridge(GatedBridge[DriveCommand, VehicleState, Driver]):
         return finite(cmd.curvature, cmd.speed)
 
     def safe_command(self, last: DriveCommand | None) -> DriveCommand:
-        """Speed 0, curvature held at the last value sent (0 before any send)."""
+        """The bridge's own stop: speed 0, curvature held at the last value sent (0
+        before any send). A command message from this bridge (``source`` its name,
+        ``seq`` 0, ``stamp_ns`` 0: it answers no arbiter command), so a driver can
+        tell a safety stop (watchdog, e-stop, shutdown) from an arbiter's."""
         if last is None:
             return self._stopped
-        return msgspec.structs.replace(last, speed=0.0)
+        return msgspec.structs.replace(self._stopped, curvature=last.curvature)
 
     def seed_command(self, state: VehicleState | None) -> DriveCommand | None:
         """Taking over from another bridge: the limits start from the measured motion."""
@@ -354,7 +361,7 @@ class VehicleBridge(GatedBridge[DriveCommand, VehicleState, Driver]):
         return {"curvature": f"{cmd.curvature:.6g}", "speed": f"{cmd.speed:.6g}"}
 
     def send_command(self, cmd: DriveCommand, now_ns: int) -> None:
-        self.driver.send(cmd.curvature, cmd.speed, now_ns)
+        self.driver.send(cmd, now_ns)
 
     def describe_limits(self) -> object:
         return self.limits
