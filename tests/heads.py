@@ -11,7 +11,7 @@ from typing import Any
 from bridges.drivers.context import DriverContext
 
 from damn.clock import SystemClock
-from damn.messages import HeadState
+from damn.messages import HeadState, PanTiltCommand
 from damn.pantilt import HeadDriver
 
 
@@ -19,6 +19,12 @@ def driver_context(log: str = "test.head", **kw: Any) -> DriverContext:
     """The context a head driver gets from its bridge: name ``head``, a logger, the
     system clock; ``handed_over`` (a callable) defaults to never."""
     return DriverContext(name="head", log=logging.getLogger(log), clock=SystemClock(), **kw)
+
+
+def head_command(pan: float, tilt: float) -> PanTiltCommand:
+    """The command a head driver's ``send`` gets: point at ``(pan, tilt)`` (rad, damn frame;
+    the values are not checked, so a test can send garbage)."""
+    return PanTiltCommand(source="regard", seq=1, stamp_ns=0, pan=pan, tilt=tilt)
 
 
 async def until(cond: Callable[[], Any], what: str, timeout: float = 10.0) -> Any:

@@ -36,7 +36,7 @@ from bridges.emulators.visca import ViscaEmulator
 from damn.clock import SystemClock
 from damn.pantilt import HeadDriver
 
-from .heads import Rig, driver_context, until
+from .heads import Rig, driver_context, head_command, until
 
 TOL = 0.003
 """rad: every protocol's resolution is finer (a VISCA count is 1.3 mrad)."""
@@ -237,7 +237,7 @@ async def test_points_where_commanded_and_reports_it(pair: Pair, rig: Rig) -> No
     assert first.fault == ""
     assert pair.written(emu) == []  # opening moves nothing
     for pan, tilt in TARGETS:
-        drv.send(pan, tilt, 0)
+        drv.send(head_command(pan, tilt), 0)
         s = await rig.state_where(
             lambda s, p=pan, t=tilt: near(s.pan, p) and near(s.tilt, t) and s.fault == "",
             f"the head at ({pan}, {tilt})",
@@ -254,12 +254,12 @@ async def test_points_where_commanded_and_reports_it(pair: Pair, rig: Rig) -> No
 async def test_non_finite_targets_are_ignored(pair: Pair, rig: Rig) -> None:
     drv, emu = rig.driver, rig.emu
     pan, tilt = TARGETS[0]
-    drv.send(pan, tilt, 0)
-    drv.send(math.nan, 0.0, 0)
-    drv.send(0.0, math.inf, 0)
+    drv.send(head_command(pan, tilt), 0)
+    drv.send(head_command(math.nan, 0.0), 0)
+    drv.send(head_command(0.0, math.inf), 0)
     await rig.state_where(lambda s: near(s.pan, pan) and near(s.tilt, tilt), "the target")
     asked = pair.written(emu)
-    drv.send(-math.inf, math.nan, 0)
+    drv.send(head_command(-math.inf, math.nan), 0)
     mark = len(rig.states)
     await until(lambda: rig.poll() and len(rig.states) >= mark + 3, "three more states")
     assert unchanged(pair, asked, pair.written(emu))
@@ -272,7 +272,7 @@ async def test_silence_is_a_fault_with_the_last_angles_held_then_clears(
 ) -> None:
     drv, emu = rig.driver, rig.emu
     pan, tilt = TARGETS[1]
-    drv.send(pan, tilt, 0)
+    drv.send(head_command(pan, tilt), 0)
     await rig.state_where(lambda s: near(s.pan, pan) and near(s.tilt, tilt), "the target")
     asked = pair.written(emu)
     emu.mute = True
@@ -296,7 +296,7 @@ async def test_close_stops_the_head_unless_handed_over(pair: Pair, emu: Any) -> 
         await rig.state_where(lambda s: True, "a first state")
         # this open went through after the handed-over close: that close sent nothing
         assert not pair.closed(emu)
-        drv.send(pan, tilt, 0)
+        drv.send(head_command(pan, tilt), 0)
         await rig.state_where(lambda s, p=pan: near(s.pan, p), "the target")
         await drv.close()
     await until(lambda: pair.closed(emu), "the stop of the last close")

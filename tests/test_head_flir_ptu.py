@@ -34,7 +34,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from .conftest import free_port
-from .heads import States, driver_context, until
+from .heads import States, driver_context, head_command, until
 
 ROOT = Path(__file__).resolve().parent.parent
 PAN_RES = 92.5714  # arc-seconds per count (the emulator's default, a D46's 1/14 step)
@@ -170,7 +170,9 @@ async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) ->
         assert info["resolution"] == "92.5714,46.2857"
         assert info["limits"] == "-3090,3090,-907,604"
         states = States(drv)
-        drv.send(math.radians(20.0), math.radians(10.0), 0)  # 20 deg left, 10 deg down
+        drv.send(
+            head_command(math.radians(20.0), math.radians(10.0)), 0
+        )  # 20 deg left, 10 deg down
         await until(lambda: emu.position == (778, -778), "the head to reach its target")
         await until(
             lambda: states.any(
@@ -185,12 +187,12 @@ async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) ->
         assert emu.commands == ["PP778", "TP-778"]
         # a target within the same counts is not written again
         replies = int(drv.info()["replies"])
-        drv.send(math.radians(20.0) + 1e-6, math.radians(10.0), 0)
+        drv.send(head_command(math.radians(20.0) + 1e-6, math.radians(10.0)), 0)
         await until(lambda: int(drv.info()["replies"]) >= replies + 6, "three more poll cycles")
         assert emu.commands == ["PP778", "TP-778"]
         assert drv.info()["sent"] == 2
         # right and up
-        drv.send(math.radians(-5.0), math.radians(-3.0), 0)
+        drv.send(head_command(math.radians(-5.0), math.radians(-3.0)), 0)
         # -5 * 3600 / 92.5714 = -194.4 -> -194; up 3 deg is PTU +3 * 3600 / 46.2857 = 233.3 -> 233
         await until(lambda: emu.position == (-194, 233), "the head to turn right and up")
         await until(
@@ -209,7 +211,7 @@ async def test_reaches_target_with_our_signs(emu: FlirPtuEmulator, kind: str) ->
 async def test_targets_are_clipped_to_the_device_limits(emu: FlirPtuEmulator) -> None:
     async with opened(emu.pty_path) as drv:
         # 170 deg left is beyond PX 3090 (79.5 deg); 60 deg up is PTU +4667, beyond TX 604
-        drv.send(math.radians(170.0), math.radians(-60.0), 0)
+        drv.send(head_command(math.radians(170.0), math.radians(-60.0)), 0)
         await until(lambda: emu.position == (3090, 604), "the head at its limits")
         assert emu.commands == ["PP3090", "TP604"]
         assert drv.info()["errors"] == 0
@@ -233,7 +235,7 @@ async def test_unsolicited_start_up_text_is_skipped(kind: str) -> None:
             assert drv.info()["unsolicited"] == 2
             assert drv.info()["malformed"] == 0
             assert drv.info()["resolution"] == "92.5714,46.2857"
-            drv.send(math.radians(5.0), 0.0, 0)
+            drv.send(head_command(math.radians(5.0), 0.0), 0)
             await until(lambda: emu.position[0] == 194, "the head to move")
 
 
@@ -241,7 +243,7 @@ async def test_unsolicited_start_up_text_is_skipped(kind: str) -> None:
 async def test_garbage_is_counted_and_never_moves_the_head(emu: FlirPtuEmulator) -> None:
     async with opened(emu.pty_path) as drv:
         states = States(drv)
-        drv.send(math.radians(10.0), math.radians(5.0), 0)
+        drv.send(head_command(math.radians(10.0), math.radians(5.0)), 0)
         await until(lambda: emu.position == (389, -389), "the head to reach its target")
         commands = emu.commands
         emu.inject(b"\x8f\xfe\x00 noise\r\n#@! ~\r\n")  # unsolicited garbage between replies
@@ -273,7 +275,7 @@ async def test_error_replies_are_counted_and_reported(emu: FlirPtuEmulator) -> N
     async with opened(emu.tcp_link) as drv:
         states = States(drv)
         emu.error = "Maximum allowable Pan position is 3090"
-        drv.send(math.radians(10.0), math.radians(5.0), 0)
+        drv.send(head_command(math.radians(10.0), math.radians(5.0)), 0)
         await until(lambda: int(drv.info()["errors"]) >= 2, "both refusals counted")
         await until(
             lambda: states.any(lambda s: s.fault.startswith("device error: Maximum allowable")),
@@ -285,7 +287,7 @@ async def test_error_replies_are_counted_and_reported(emu: FlirPtuEmulator) -> N
         assert emu.position == (0, 0)
         emu.error = None
         # a refused target is retried only once it changes (both axes were refused)
-        drv.send(math.radians(11.0), math.radians(6.0), 0)
+        drv.send(head_command(math.radians(11.0), math.radians(6.0)), 0)
         # 11 deg: 427.8 -> 428 counts; 6 deg down: -(466.7) -> -467
         await until(lambda: emu.position == (428, -467), "the head to move once accepted")
         await until(lambda: states.any(lambda s: s.fault == ""), "the fault to clear")

@@ -24,7 +24,7 @@ from bridges.drivers.mavlink_gimbal import (
 )
 from bridges.emulators.mavlink_gimbal import MavlinkGimbalEmulator
 
-from .heads import Rig, driver_context, until
+from .heads import Rig, driver_context, head_command, until
 
 common = pytest.importorskip("pymavlink.dialects.v20.common")
 
@@ -184,7 +184,7 @@ async def test_gimbal_reaches_the_target_with_our_signs(rig: Rig) -> None:
     assert emu.setpoints == []  # nothing streamed before the bridge asks
 
     pan, tilt = 0.4, 0.25  # left and down
-    d.send(pan, tilt, 0)
+    d.send(head_command(pan, tilt), 0)
     s = await rig.state_where(
         lambda s: abs(s.pan - pan) < 1e-3 and abs(s.tilt - tilt) < 1e-3, "the target"
     )
@@ -214,7 +214,7 @@ async def test_gimbal_reaches_the_target_with_our_signs(rig: Rig) -> None:
 @pytest.mark.timeout(30)
 async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
-    d.send(0.2, 0.0, 0)
+    d.send(head_command(0.2, 0.0), 0)
     await rig.state_where(lambda s: abs(s.pan - 0.2) < 1e-3, "our target")
     other = make_driver(emu, source_component=192, require_control=False)
     # another client takes primary control: what we stream is then ignored
@@ -224,7 +224,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
         await until(lambda: emu.primary == (255, 192), "control moved to 255/192")
         s = await rig.state_where(lambda s: "255/192" in s.fault, "the control fault")
         assert s.fault == "primary control held by 255/192"
-        other.send(-0.3, 0.0, 0)
+        other.send(head_command(-0.3, 0.0), 0)
         await rig.state_where(lambda s: abs(s.pan + 0.3) < 1e-3, "the other client's target")
         ours = [x for x in emu.setpoints if x.compid == 191]
         assert ours
@@ -241,7 +241,7 @@ async def test_setpoints_from_another_client_are_ignored_and_reported(rig: Rig) 
 @pytest.mark.timeout(30)
 async def test_garbage_is_counted_and_never_changes_the_setpoint(rig: Rig) -> None:
     emu, d = rig.emu, rig.driver
-    d.send(-0.1, 0.1, 0)
+    d.send(head_command(-0.1, 0.1), 0)
     await rig.state_where(lambda s: abs(s.pan + 0.1) < 1e-3, "the target")
     # plain garbage, a truncated MAVLink 2 frame, and a frame with a bad CRC
     good = pitch_yaw_to_quaternion(1.0, 1.0)
@@ -332,7 +332,7 @@ async def test_refused_control_fails_open_or_is_counted(emulator: MavlinkGimbalE
 async def test_close_goes_neutral_when_asked(emulator: MavlinkGimbalEmulator) -> None:
     d = make_driver(emulator, on_close="neutral")
     await d.open(driver_context("test.gimbal"))
-    d.send(0.3, 0.0, 0)
+    d.send(head_command(0.3, 0.0), 0)
     await until(lambda: emulator.attitude[1] < -0.29, "the target")
     await d.close()
     assert emulator.setpoints[-1].flags == FLAG_NEUTRAL

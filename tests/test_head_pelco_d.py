@@ -37,7 +37,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from .conftest import free_port
-from .heads import States, driver_context, until
+from .heads import States, driver_context, head_command, until
 
 PAN_REPLY_90 = bytes.fromhex("FF 01 00 59 23 28 A5")  # 01+00+59+23+28 = 0xA5
 
@@ -198,7 +198,9 @@ async def test_reaches_target_with_our_signs(kind: str, encoding: str) -> None:
         link = emu.pty_path if kind == "pty" else emu.udp_link
         async with opened(link, tilt_encoding=encoding) as drv:
             states = States(drv)
-            drv.send(math.radians(30.0), math.radians(20.0), 0)  # 30 deg left, 20 deg down
+            drv.send(
+                head_command(math.radians(30.0), math.radians(20.0)), 0
+            )  # 30 deg left, 20 deg down
             await until(
                 lambda: near_deg(emu.pan_cw, 330.0) and near_deg(emu.tilt_down, 20.0),
                 "the head to look left and down",
@@ -214,7 +216,9 @@ async def test_reaches_target_with_our_signs(kind: str, encoding: str) -> None:
             assert states.last.pan > 0
             assert states.last.tilt > 0
             assert states.last.fault == ""
-            drv.send(math.radians(-45.0), math.radians(-10.0), 0)  # 45 deg right, 10 deg up
+            drv.send(
+                head_command(math.radians(-45.0), math.radians(-10.0)), 0
+            )  # 45 deg right, 10 deg up
             await until(
                 lambda: near_deg(emu.pan_cw, 45.0) and near_deg(emu.tilt_down, -10.0),
                 "the head to look right and up",
@@ -249,14 +253,14 @@ async def test_unchanged_target_is_not_rewritten_unless_resend_is_set(
     emu: PelcoDEmulator,
 ) -> None:
     async with opened(emu.pty_path) as drv:
-        drv.send(math.radians(5.0), 0.0, 0)
+        drv.send(head_command(math.radians(5.0), 0.0), 0)
         await until(lambda: len(emu.commands) == 2, "the target written")
-        drv.send(math.radians(5.0) + 1e-7, 0.0, 0)  # the same hundredth of a degree
+        drv.send(head_command(math.radians(5.0) + 1e-7, 0.0), 0)  # the same hundredth of a degree
         replies = int(drv.info()["replies"])
         await until(lambda: int(drv.info()["replies"]) >= replies + 6, "three more poll cycles")
         assert emu.commands == [("pan", 35500), ("tilt", 0)]
     async with opened(emu.pty_path, resend_s=0.1) as drv:
-        drv.send(math.radians(5.0), 0.0, 0)
+        drv.send(head_command(math.radians(5.0), 0.0), 0)
         await until(lambda: len(emu.commands) >= 8, "periodic resends")
         assert set(emu.commands) == {("pan", 35500), ("tilt", 0)}  # only the target asked for
 
@@ -265,7 +269,7 @@ async def test_unchanged_target_is_not_rewritten_unless_resend_is_set(
 async def test_general_replies_are_accepted_and_skipped() -> None:
     with PelcoDEmulator(ack=True) as emu:
         async with opened(emu.pty_path) as drv:
-            drv.send(math.radians(-20.0), math.radians(5.0), 0)
+            drv.send(head_command(math.radians(-20.0), math.radians(5.0)), 0)
             await until(lambda: int(drv.info()["acks"]) >= 2, "the acks of the set commands")
             await until(lambda: near_deg(emu.pan_cw, 20.0), "the head to move")
             assert drv.info()["malformed"] == 0
@@ -278,7 +282,7 @@ async def test_garbage_and_bad_checksums_are_counted_and_never_move_the_head(
 ) -> None:
     async with opened(emu.pty_path) as drv:
         states = States(drv)
-        drv.send(math.radians(10.0), math.radians(5.0), 0)
+        drv.send(head_command(math.radians(10.0), math.radians(5.0)), 0)
         await until(lambda: near_deg(emu.pan_cw, 350.0), "the head to reach its target")
         commands = emu.commands
 

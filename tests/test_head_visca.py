@@ -27,7 +27,7 @@ from bridges.drivers.visca_codec import (
 )
 from bridges.emulators.visca import ViscaEmulator
 
-from .heads import Rig, driver_context, until
+from .heads import Rig, driver_context, head_command, until
 
 H = bytes.fromhex
 
@@ -219,7 +219,7 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
         assert emu.resets == 1
 
     pan, tilt = math.radians(20.0), math.radians(10.0)  # left and down
-    d.send(pan, tilt, 0)
+    d.send(head_command(pan, tilt), 0)
     # the device gets one command: left is negative Sony pan, down negative Sony tilt
     p_counts = round(-20.0 * EVI_D70_PAN_COUNTS_PER_DEG)
     t_counts = round(-10.0 * EVI_D70_TILT_COUNTS_PER_DEG)
@@ -235,8 +235,8 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
     assert int(info["replies"]) > 5
 
     # the same target again is not written again; a new one is
-    d.send(pan, tilt, 0)
-    d.send(-pan, -tilt, 0)
+    d.send(head_command(pan, tilt), 0)
+    d.send(head_command(-pan, -tilt), 0)
     mark = len(rig.states)
     await rig.state_where(lambda s: s.pan < -0.3 and s.tilt < -0.15, "the mirrored target")
     assert emu.commands == [(p_counts, t_counts), (-p_counts, -t_counts)]
@@ -251,9 +251,11 @@ async def test_head_reaches_the_target_with_our_signs(rig: Rig) -> None:
 async def test_newest_target_wins_and_non_finite_is_ignored(rig: Rig) -> None:
     d, emu = rig.driver, rig.emu
     for k in range(1, 6):
-        d.send(math.radians(k), 0.0, 0)  # all before the task runs: only the last counts
-    d.send(math.nan, 0.0, 0)
-    d.send(0.0, math.inf, 0)
+        d.send(
+            head_command(math.radians(k), 0.0), 0
+        )  # all before the task runs: only the last counts
+    d.send(head_command(math.nan, 0.0), 0)
+    d.send(head_command(0.0, math.inf), 0)
     await rig.state_where(lambda s: abs(s.pan - math.radians(5)) < 0.005, "the newest target")
     assert emu.commands == [(round(-5 * EVI_D70_PAN_COUNTS_PER_DEG), 0)]
 
@@ -264,7 +266,7 @@ async def test_newest_target_wins_and_non_finite_is_ignored(rig: Rig) -> None:
 @pytest.mark.timeout(30)
 async def test_garbage_is_counted_and_never_moves_the_head(rig: Rig) -> None:
     d, emu = rig.driver, rig.emu
-    d.send(math.radians(5.0), 0.0, 0)
+    d.send(head_command(math.radians(5.0), 0.0), 0)
     await rig.state_where(lambda s: abs(s.pan - math.radians(5.0)) < 0.005, "the target")
     asked = emu.commands
     assert len(asked) == 1
@@ -302,7 +304,7 @@ async def test_wrong_length_replies_are_counted_not_published(rig: Rig) -> None:
 async def test_device_error_replies_are_counted_and_reported(rig: Rig) -> None:
     d, emu = rig.driver, rig.emu
     emu.error_on, emu.error_code = "command", 0x41
-    d.send(0.2, 0.1, 0)
+    d.send(head_command(0.2, 0.1), 0)
     s = await rig.state_where(lambda s: s.fault == "device error: not executable", "the error")
     assert s.pan == 0.0  # it did not move
     assert int(d.info()["errors"]) >= 1
@@ -342,7 +344,7 @@ async def test_open_fails_on_a_silent_udp_port_and_a_missing_serial_device() -> 
 async def test_close_holds_by_default_and_homes_when_asked(emulator: ViscaEmulator) -> None:
     d = ViscaDriver(link=emulator.link, rate_hz=50.0)
     await d.open(driver_context("test.visca"))
-    d.send(0.1, 0.05, 0)
+    d.send(head_command(0.1, 0.05), 0)
     await until(lambda: emulator.position != (0, 0) and len(emulator.commands) == 1, "move")
     await d.close()
     assert emulator.homes == 0

@@ -29,7 +29,7 @@ from typing import Any, ClassVar, NoReturn
 
 from bridges.drivers.context import DriverContext
 from bridges.drivers.links import ByteLink, Link, LinkLost, open_link, parse_link
-from damn.messages import HeadState
+from damn.messages import HeadState, PanTiltCommand
 
 NS = 1_000_000_000
 KINDS_TEXT = {"serial": "a serial device", "tcp": "'tcp:HOST:PORT'", "udp": "'udp:HOST:PORT'"}
@@ -268,8 +268,10 @@ class PollingHeadDriver(HeadDriverBase):
             raise
         self._start(self._run(), self.protocol.lower().replace(" ", "-"))
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        """Queue the newest target (rad, damn frame); the poll task writes it. Never blocks."""
+    def send(self, command: PanTiltCommand, now_ns: int) -> None:
+        """Queue ``command``'s angles (rad, damn frame) as the newest target; the poll task
+        writes it. Never blocks."""
+        pan, tilt = command.pan, command.tilt
         if math.isfinite(pan) and math.isfinite(tilt):
             self._target = (pan, tilt)
 

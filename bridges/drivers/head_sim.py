@@ -33,10 +33,12 @@ class SimHeadDriver(HwLink[PanTiltCommand, HeadState]):
     def __init__(self, *, device: str = "head") -> None:
         super().__init__(device=device)
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
+    def send(self, command: PanTiltCommand, now_ns: int) -> None:
+        """Publish ``command``'s angles on ``hw/<device>/cmd``, from this bridge (source
+        its name, the driver's own seq, stamped ``now_ns``)."""
         self._publish(
             lambda source, seq: PanTiltCommand(
-                source=source, seq=seq, stamp_ns=now_ns, pan=pan, tilt=tilt
+                source=source, seq=seq, stamp_ns=now_ns, pan=command.pan, tilt=command.tilt
             )
         )
 

@@ -66,6 +66,7 @@ from typing import Any, Literal
 
 from bridges.drivers.head_base import HeadDriverBase
 from bridges.drivers.links import DatagramLink, Link, open_datagram, parse_link
+from damn.messages import PanTiltCommand
 
 log = logging.getLogger("damn.bridge.mavlink_gimbal")
 
@@ -340,8 +341,10 @@ class MavlinkGimbalDriver(HeadDriverBase):
         while not self.limits and (remaining := info_until - time.monotonic()) > 0:
             await self._pump(remaining)
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        """Keep the newest target (rad, damn conventions); the task streams it. Never blocks."""
+    def send(self, command: PanTiltCommand, now_ns: int) -> None:
+        """Keep ``command``'s angles (rad, damn conventions) as the newest target; the task
+        streams it. Never blocks."""
+        pan, tilt = command.pan, command.tilt
         if math.isfinite(pan) and math.isfinite(tilt):
             self._target = setpoint(pan, tilt)
 

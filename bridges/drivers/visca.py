@@ -87,6 +87,7 @@ from bridges.drivers.visca_codec import (
     encode_inquiry,
     encode_ip,
 )
+from damn.messages import PanTiltCommand
 
 if TYPE_CHECKING:
     from collections.abc import Iterable
@@ -401,8 +402,10 @@ class ViscaDriver(HeadDriverBase):
             await asyncio.sleep(min(self.reply_timeout_s, max(0.0, deadline - time.monotonic())))
         return why
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None:
-        """Keep the newest target (rad); the task writes it. Never blocks."""
+    def send(self, command: PanTiltCommand, now_ns: int) -> None:
+        """Keep ``command``'s angles (rad) as the newest target; the task writes it. Never
+        blocks."""
+        pan, tilt = command.pan, command.tilt
         if not (math.isfinite(pan) and math.isfinite(tilt)):
             return
         self._target = (

@@ -4,7 +4,8 @@ A :class:`PanTiltBridge` is the one process allowed to move a camera head. It
 follows ``cmd/<command>`` (:class:`~damn.messages.PanTiltCommand`, from the
 field-of-regard arbiter) and ``estop`` under the rules of the shared
 :class:`~damn.gate.SafetyGate` (watchdog, e-stop latch, limits, on-arrival
-sends), hands exactly one ``(pan, tilt)`` per send to a :class:`HeadDriver`
+sends), hands exactly one :class:`~damn.messages.PanTiltCommand` per send to a
+:class:`HeadDriver`
 (the simulator's head, a FLIR PTU, a Pelco-D or VISCA head, a MAVLink gimbal),
 and republishes what the driver measures as :class:`~damn.messages.HeadState`
 on ``state/<head>``. Angles are radians in the vehicle frame: pan about z,
@@ -48,10 +49,12 @@ class HeadDriver(Protocol):
     ``__init__`` is pure configuration (no I/O). ``open(bridge)`` runs once in
     the bridge's ``setup`` and must not block the event loop (it may await the
     device's start-up, bounded by its own timeout, and raise ``ConnectionError``
-    with a one-line reason when the device does not answer). ``send(pan, tilt,
-    now_ns)`` (rad, vehicle frame, already limited) is called once per send of
-    the gate and never blocks: it queues the newest target for the driver's own
-    writer task. ``poll_state()`` returns the newest measured
+    with a one-line reason when the device does not answer). ``send(command,
+    now_ns)`` is called once per send of the gate with the
+    :class:`~damn.messages.PanTiltCommand` to point at (``pan``, ``tilt``: rad,
+    vehicle frame, already limited; the arbiter's, or the park position from the
+    bridge itself, see :meth:`PanTiltBridge.safe_command`) and never blocks:
+    it queues the newest target for the driver's own writer task. ``poll_state()`` returns the newest measured
     :class:`~damn.messages.HeadState` not returned before, or None. ``close()``
     stops the writer, leaves the head holding where the protocol allows, and is
     safe after a failed or missing ``open``. An optional ``info()`` returns
@@ -61,7 +64,7 @@ class HeadDriver(Protocol):
 
     async def open(self, bridge: Any) -> None: ...
 
-    def send(self, pan: float, tilt: float, now_ns: int) -> None: ...
+    def send(self, command: PanTiltCommand, now_ns: int) -> None: ...
 
     def poll_state(self) -> HeadState | None: ...
 
@@ -191,8 +194,9 @@ class PanTiltBridge(GatedBridge[PanTiltCommand, HeadState, HeadDriver]):
         return finite(cmd.pan, cmd.tilt)
 
     def safe_command(self, last: PanTiltCommand | None) -> PanTiltCommand:
-        """``hold``: the last command sent (the park position before any); ``park``:
-        the park position."""
+        """``hold``: the last command sent, as it is (the park position before any);
+        ``park``: the park position, a command message from this bridge (``source`` its
+        name, ``seq`` 0, ``stamp_ns`` 0: it answers no arbiter command)."""
         if self.on_loss == "hold" and last is not None:
             return last
         return self._park
@@ -222,7 +226,7 @@ class PanTiltBridge(GatedBridge[PanTiltCommand, HeadState, HeadDriver]):
         return {"pan": f"{cmd.pan:.6g}", "tilt": f"{cmd.tilt:.6g}"}
 
     def send_command(self, cmd: PanTiltCommand, now_ns: int) -> None:
-        self.driver.send(cmd.pan, cmd.tilt, now_ns)
+        self.driver.send(cmd, now_ns)
 
     def describe_limits(self) -> object:
         return f"{self.limits}, on loss {self.on_loss}"
