@@ -19,10 +19,14 @@ import math
 from collections.abc import Callable
 from typing import Any, ClassVar, Generic, TypeVar
 
-from damn.bus import Publisher, Subscription
+import msgspec
+
+from damn.bus import Bus, Publisher, Subscription
 from damn.clock import NS
+from damn.gate import DriverContext
 from damn.messages import DriveCommand, Message, Pose2D, VehicleState
 from damn.node import Node
+from damn.topics import Topics
 
 C = TypeVar("C", bound=Message)
 S = TypeVar("S", bound=Message)
@@ -38,28 +42,31 @@ class HwLink(Generic[C, S]):
 
     def __init__(self, *, device: str) -> None:
         self.device = device
-        self._bridge: Any = None
+        self._ctx: DriverContext | None = None
         self._pub: Publisher[C] | None = None
         self._sub: Subscription[S] | None = None
         self._seq = 0
         self.states_in = 0
 
     async def open(self, bridge: Any) -> None:
-        self._bridge = bridge
-        t = bridge.topics
-        self._pub = bridge.bus.publisher(
-            t.hw(self.device, "cmd"), self.command_type, kind="command"
-        )
-        self._sub = bridge.bus.subscribe(
-            t.hw(self.device, "state"), self.state_type, delivery="latest"
+        """Publish on ``hw/<device>/cmd``, subscribe to ``hw/<device>/state``. ``bridge``
+        is anything with a bus and topics besides a :class:`DriverContext`'s fields: a
+        :class:`~damn.bridge.VehicleDriverContext`, or a bridge node (the head bridge's);
+        only its :class:`DriverContext` is kept."""
+        self._ctx = DriverContext.of(bridge)
+        bus: Bus = bridge.bus
+        topics: Topics = bridge.topics
+        self._pub = bus.publisher(topics.hw(self.device, "cmd"), self.command_type, kind="command")
+        self._sub = bus.subscribe(
+            topics.hw(self.device, "state"), self.state_type, delivery="latest"
         )
 
     def _publish(self, make: Callable[[str, int], C]) -> None:
         """Publish ``make(source, seq)`` (a no-op before ``open`` or after ``close``)."""
-        if self._pub is None or self._bridge is None:
+        if self._pub is None or self._ctx is None:
             return
         self._seq += 1
-        self._pub.publish(make(self._bridge.name, self._seq))
+        self._pub.publish(make(self._ctx.name, self._seq))
 
     def poll_state(self) -> S | None:
         if self._sub is None:
@@ -90,20 +97,25 @@ class SimDriver(HwLink[DriveCommand, VehicleState]):
 
     def __init__(self, *, device: str = "vehicle") -> None:
         super().__init__(device=device)
-        self._k = 0.0
+        self._k = 0.0  # the last curvature sent (1/m): held by the last stop
 
-    def send(self, curvature: float, speed: float, now_ns: int) -> None:
-        self._k = curvature
+    def send(self, command: DriveCommand, now_ns: int) -> None:
+        """Publish ``command``'s curvature and speed on ``hw/<device>/cmd``, from this
+        bridge (source its name, the driver's own seq, stamped ``now_ns``)."""
+        self._k = command.curvature
         self._publish(
-            lambda source, seq: DriveCommand(
-                source=source, seq=seq, stamp_ns=now_ns, curvature=curvature, speed=speed
+            lambda source, seq: msgspec.structs.replace(
+                command, source=source, seq=seq, stamp_ns=now_ns
             )
         )
 
     async def close(self) -> None:
-        if self._pub is not None and self._bridge is not None and not self._bridge.handed_over:
+        ctx = self._ctx
+        if self._pub is not None and ctx is not None and not ctx.handed_over():
             # A last stop (unless a replacement drives: then no last command from here).
-            self.send(self._k, 0.0, self._bridge.clock.now_ns())
+            now = ctx.clock.now_ns()
+            stop = DriveCommand(source=ctx.name, seq=0, stamp_ns=now, curvature=self._k, speed=0.0)
+            self.send(stop, now)
         await super().close()
 
 
