@@ -144,20 +144,21 @@ def view(
                 scene_hz=scene_hz,
                 arc_length_m=arc_length,
             )
-            lv.start()  # binds the port now: a taken port is an error before anything runs
+            try:  # binds the port now: a taken port is an error before anything runs
+                await lv.start()
+            except (OSError, RuntimeError) as e:
+                fail(f"--port {port}: {e}")
             typer.echo(
-                f"damn view: ws://{host}:{lv.port} (namespace {G.ns}); in Foxglove: Open "
-                "connection, Foxglove WebSocket; layout: docs/foxglove-layout.json",
+                f"damn view: ws://{host}:{lv.port} (namespace {G.ns}; subprotocol "
+                f"{' or '.join(v.SUBPROTOCOLS)}); in "
+                "Foxglove: Open connection, Foxglove WebSocket; layout: docs/foxglove-layout.json",
                 err=True,
             )
             await lv.run()
         finally:
             transport.close()
 
-    try:
-        run_async(main)
-    except RuntimeError as e:  # the server could not bind
-        fail(f"--port {port}: {e}")
+    run_async(main)  # Ctrl-C / SIGTERM: exit 0, quietly
 
 
 @app.command()

@@ -2,7 +2,10 @@
 
 A :class:`LiveView` subscribes to ``damn/<ns>/**`` (through
 :mod:`damn.transport`) and serves a Foxglove WebSocket server
-(``foxglove-sdk``, subprotocol ``foxglove.websocket.v1``) with:
+(``foxglove-sdk``'s, on a loopback port, behind a :class:`~damn.operator.view_gate.Gate`
+that accepts the subprotocol under either name, ``foxglove.sdk.v1`` or
+``foxglove.websocket.v1``, and sends again a subscription the SDK refused because it
+came right after the channel's advertisement) with:
 
 - **every damn key as a channel**: topic = the key, JSON encoding, the schema
   ``damn.<Type>`` of :func:`damn.record.json_schema` (the same channels a
@@ -24,8 +27,9 @@ sees), and a damn channel is encoded only while a client subscribes to it.
 ``damn view --write-layout`` for the demo).
 
 This module is the server; the scene is drawn in :mod:`damn.operator.view_scene`, the
-layout in :mod:`damn.operator.view_layout`, and the view's own topics and channel
-schemas are :mod:`damn.operator.view_channels`. Every name is importable from here.
+layout in :mod:`damn.operator.view_layout`, the view's own topics and channel
+schemas are :mod:`damn.operator.view_channels`, and its public port is
+:mod:`damn.operator.view_gate`. Every name is importable from here.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from damn.messages import (
 )
 from damn.operator.scene import vote_curves
 from damn.operator.view_channels import VOTES_SCHEMA, damn_schema, topics
+from damn.operator.view_gate import SUBPROTOCOLS, Gate
 from damn.operator.view_layout import DEMO_BEHAVIORS, layout, layout_json, write_layout
 from damn.operator.view_scene import SceneState, foxglove_timestamp, scene_update, yaw_quaternion
 from damn.topics import Topics
@@ -68,6 +73,7 @@ log = logging.getLogger("damn.view")
 
 __all__ = [
     "DEMO_BEHAVIORS",
+    "SUBPROTOCOLS",
     "VOTES_SCHEMA",
     "LiveView",
     "SceneState",
@@ -80,6 +86,15 @@ __all__ = [
 ]
 
 _JSON = msgspec.json.Encoder()
+
+
+def _not_a_refusal(record: logging.LogRecord) -> bool:
+    """False for the SDK's log of a refused subscription: the gate answers those (it
+    subscribes again, or passes the refusal on to the client that made the mistake)."""
+    return "attempted to subscribe to unknown channel" not in record.getMessage()
+
+
+logging.getLogger("foxglove.websocket.connected_client").addFilter(_not_a_refusal)
 
 
 @dataclass
@@ -96,8 +111,8 @@ class ViewStats:
 class LiveView:
     """The live bus of namespace ``ns`` on a Foxglove WebSocket server (see the module doc).
 
-    Create it inside a running event loop; :meth:`run` serves until cancelled.
-    ``port`` 0 takes a free port (:attr:`port` tells which, once started).
+    Create it inside a running event loop; :meth:`start` binds, :meth:`run` serves until
+    cancelled. ``port`` 0 takes a free port (:attr:`port` tells which, once started).
     """
 
     def __init__(
@@ -131,7 +146,8 @@ class LiveView:
         self.arc_length_m = arc_length_m
         self.stats = ViewStats()
         self.scene = SceneState()
-        self.server: WebSocketServer | None = None
+        self.server: WebSocketServer | None = None  # the SDK's, on a loopback port
+        self.gate: Gate | None = None  # the public port, in front of it
         self._ctx = foxglove.Context()
         self._damn: dict[tuple[str, str], foxglove.Channel] = {}
         self._votes: dict[str, foxglove.Channel] = {}
@@ -143,19 +159,32 @@ class LiveView:
 
     @property
     def port(self) -> int:
-        return self.server.port if self.server is not None else self.requested_port
+        """The public port (the gate's)."""
+        return self.gate.port if self.gate is not None else self.requested_port
 
-    def start(self) -> None:
-        """Start the WebSocket server (idempotent)."""
+    async def start(self) -> None:
+        """Start the SDK's server on a free loopback port and the gate on ``host:port``
+        (idempotent). Raises ``OSError`` (or the SDK's ``RuntimeError``) when either
+        cannot bind; nothing is left running then."""
+        if self.gate is not None:
+            return
         if self.server is None:
             self.server = foxglove.start_server(
-                name=f"damn view {self.ns}",
-                host=self.host,
-                port=self.requested_port,
-                context=self._ctx,
+                name=f"damn view {self.ns}", host="127.0.0.1", port=0, context=self._ctx
             )
+        gate = Gate(self.server.port, host=self.host, port=self.requested_port)
+        try:
+            await gate.start()
+        except OSError:
+            self.stop()
+            raise
+        self.gate = gate
 
     def stop(self) -> None:
+        """Close the gate (and every connection through it) and the SDK's server."""
+        if self.gate is not None:
+            self.gate.close()
+            self.gate = None
         if self.server is not None:
             self.server.stop()
             self.server = None
@@ -256,7 +285,7 @@ class LiveView:
         """Serve until cancelled: take every sample of ``damn/<ns>/**``, publish the scene
         at most ``scene_hz``."""
         sub = self.transport.subscribe(self.topics.all(), delivery="fifo", capacity=1 << 16)
-        self.start()
+        await self.start()
         if ready is not None:
             ready.set()
         loop = asyncio.get_running_loop()
