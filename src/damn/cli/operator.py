@@ -78,6 +78,27 @@ def _turn_behaviors(dep: Any, turn: str) -> list[str]:
     return sorted(names)
 
 
+def _declared_channels(dep: Any, path: Path | None) -> list[tuple[str, str]]:
+    """Every (key, message type name) the deployment's enabled processes declare they
+    publish (:meth:`damn.node.Node.wiring`, from their configuration alone, as
+    ``damn.deploy.check_wiring`` builds them), in process order, once each."""
+    from damn.deploy.spec import project_root
+    from damn.messages import MESSAGE_TYPES
+    from damn.node import make_node
+
+    base = project_root(path) if path is not None else None
+    out: dict[tuple[str, str], None] = {}
+    for spec in dep.process:
+        if not spec.enabled:
+            continue
+        node = make_node(spec.entry, spec.name, {"ns": dep.namespace, **spec.params}, base)
+        for p in node.wiring().publishes:
+            type_name = getattr(p.type, "__name__", "")
+            if type_name in MESSAGE_TYPES and MESSAGE_TYPES[type_name] is p.type:
+                out[(p.key, type_name)] = None
+    return list(out)
+
+
 @app.command()
 def view(
     host: Annotated[
@@ -87,7 +108,8 @@ def view(
     deployment: Annotated[
         Path | None,
         typer.Option(
-            help="Deployment file: the camera model and, for --write-layout, the behaviors."
+            help="Deployment file: the camera model, the channels advertised at start (its "
+            "declared wiring) and, for --write-layout, the behaviors."
         ),
     ] = None,
     vehicle: Annotated[str, typer.Option(help="The vehicle state key: state/NAME.")] = "vehicle",
@@ -127,6 +149,10 @@ def view(
         return
     model = _head_model(dep, camera_height, camera_hfov, camera_vfov, camera_range)
 
+    declared = (
+        _declared_channels(dep, deployment) if dep is not None and dep.namespace == G.ns else []
+    )
+
     async def main() -> None:
         from damn.transport import open_zenoh
 
@@ -144,13 +170,15 @@ def view(
                 scene_hz=scene_hz,
                 arc_length_m=arc_length,
             )
+            for key, type_name in declared:  # advertised before any client can subscribe
+                lv.declare(key, type_name)
             try:  # binds the port now: a taken port is an error before anything runs
                 await lv.start()
             except (OSError, RuntimeError) as e:
                 fail(f"--port {port}: {e}")
             typer.echo(
                 f"damn view: ws://{host}:{lv.port} (namespace {G.ns}; subprotocol "
-                f"{' or '.join(v.SUBPROTOCOLS)}); in "
+                f"{' or '.join(v.SUBPROTOCOLS)}; {len(declared)} channels declared); in "
                 "Foxglove: Open connection, Foxglove WebSocket; layout: docs/foxglove-layout.json",
                 err=True,
             )

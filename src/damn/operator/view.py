@@ -22,7 +22,9 @@ came right after the channel's advertisement) with:
   votes, the fused curves, weights, status, contributions).
 
 Messages go out with the wall-clock time they were received (what a live view
-sees), and a damn channel is encoded only while a client subscribes to it.
+sees), and a damn channel is encoded only while a client subscribes to it. A damn
+channel is advertised at its key's first sample, or before anything runs when
+:meth:`LiveView.declare` names it (``damn view --deployment``: the declared wiring).
 :func:`layout` builds the Foxglove layout (``docs/foxglove-layout.json`` is
 ``damn view --write-layout`` for the demo).
 
@@ -190,6 +192,12 @@ class LiveView:
             self.server = None
 
     # -- channels -------------------------------------------------------------
+
+    def declare(self, key: str, type_name: str) -> None:
+        """Advertise the channel of ``key`` carrying ``type_name`` messages now, before its
+        first sample (a client connecting later finds it among the first advertisements).
+        Raises ``KeyError`` for a type that is not a damn message."""
+        self._channel(key, type_name)
 
     def _channel(self, key: str, type_name: str) -> foxglove.Channel:
         ch = self._damn.get((key, type_name))
