@@ -48,6 +48,7 @@ SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
 
 _HEAD_LIMIT = 1 << 16  # bytes of an HTTP request or response head, at most
 _TEXT, _CLOSE = 0x1, 0x8
+_CLOSING_S = 2.0  # after a close frame, how long the other side may take to answer it
 _UNKNOWN = re.compile(r"Unknown channel ID: (\d+)")
 
 
@@ -285,7 +286,9 @@ class Gate:
                 asyncio.ensure_future(self._from_server(up_r, writer, up_w, session)),
             ]
             try:
-                await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
+                done, _ = await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
+                if not any(t.exception() for t in done):  # a close frame went by: its answer
+                    await asyncio.wait(pumps, timeout=_CLOSING_S)
             finally:
                 for p in pumps:
                     p.cancel()
