@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -278,3 +279,26 @@ params = { rate_hz = 10, ttl_s = 0.05 }
     )
     assert r.returncode == 0, r.stdout
     assert "no contradicting settings" in r.stdout, r.stdout
+
+
+def test_check_warns_of_a_behavior_that_never_counts(tmp_path: Path) -> None:
+    """Weight 0 in every mode (and no default weight): a warning, not a failure."""
+    b2 = '[[process]]\nname = "b2"\nentry = "behaviors.scripted:Bump"\nparams = { desired = 0.0 }\n'
+    base = BASE.replace('name = "arb"', 'name = "turn"') + b2
+
+    def warnings(text: str) -> str:
+        out = io.StringIO()
+        validate(write(tmp_path, text), warn=out)
+        return out.getvalue()
+
+    modes = '[modes]\ninitial = "m"\n{}[modes.table.m.turn]\nb1 = 1.0\n[modes.table.n.turn]\nb1 = 0.5\n{}'
+    said = warnings(base + modes.format("", ""))
+    assert "behavior 'b2' has weight 0 in every mode (arbiter 'turn'" in said, said
+    assert "'b1'" not in said
+    assert warnings(base + modes.format("default_weight = 0.3\n", "")) == ""
+    assert warnings(base + modes.format("", "b2 = 0.2\n")) == ""
+    # Without modes: the arbiter's own table (a table naming b1 only: default 0).
+    table = 'params = { kind = "turn", turn = { weights = { b1 = 1.0 } } }'
+    said = warnings(base.replace('params = { kind = "turn" }', table))
+    assert "behavior 'b2' has weight 0 in arbiter 'turn'" in said, said
+    assert warnings(base) == ""  # no table at all: every behavior weighs 1
