@@ -58,8 +58,8 @@ def certs(
         bool, typer.Option("--new-ca", help="A new CA (every host's files must be new too).")
     ] = False,
 ) -> None:
-    """Write the deployment's CA and each host's certificate and key, where
-    [security.tls] says; then copy the CA and its own two files to each host."""
+    """Write the deployment's CA and each host's certificate and key, at the paths
+    of the file's security.tls table; then copy the CA and its own two files to each host."""
     from damn.deploy import DeploymentError
     from damn.extras import extra
 
