@@ -10,7 +10,7 @@ PEERS_ROS2 := .venv-peers-ros2
 PEERS_DORA := .venv-peers-dora
 PEERS      := $(PEERS_ROS2)/.installed $(PEERS_DORA)/.installed
 
-.PHONY: setup test test-fast peers netns-tools check lint demo demo-runs bench bench-nav bench-peers clean
+.PHONY: setup test test-fast doccheck peers netns-tools check lint demo demo-runs bench bench-nav bench-peers clean
 
 setup: $(STAMP)
 
@@ -24,7 +24,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The whole suite, stage by stage (markers, tests/conftest.py); the first failing stage
-# stops it. The peer venvs are built only once unit and integration passed.
+# stops it. The peer venvs are built only once unit and integration passed. The docs'
+# commands run in the integration stage (tests/test_docs.py: tools/doccheck.py, one test
+# per Markdown file, each printing its counts and wall time), their stage=netns and
+# stage=peers commands in the last stage.
 test: setup  ## run every test: unit, then integration, then netns and peers
 	$(PY) -m pytest -m unit
 	$(PY) -m pytest -m integration
@@ -37,6 +40,9 @@ netns-tools:
 	@command -v ip >/dev/null && command -v bridge >/dev/null && command -v faketime >/dev/null \
 	  || { [ "$$(id -u)" = 0 ] && apt-get update -q && apt-get install -y -q iproute2 faketime; } \
 	  || echo "netns-tools: iproute2 and faketime are missing (not root): the netns tests will say so"
+
+doccheck: setup  ## run every command of README.md and docs/*.md as its annotation says (tools/doccheck.py)
+	$(PY) tools/doccheck.py
 
 test-fast: setup  ## the unit tests only (no processes, no network), in parallel
 	$(PY) -m pytest -m unit -n auto
