@@ -205,11 +205,19 @@ def test_the_replacement_spec_merges_or_replaces_params_and_leaves_the_group() -
 
 
 async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
-    def no_env(spec: ProcessSpec | None, user: str | None) -> dict[str, str]:
+    def env(spec: ProcessSpec | None, user: str | None) -> dict[str, str]:
         raise AssertionError("nothing may start")
 
-    procs = Processes(no_env, log_dir=tmp_path, echo=None, root=None)
+    async def no_spawn(child: Child, extra_env: dict[str, str] | None = None) -> Any:
+        raise AssertionError("nothing may start")
+
+    async def checker(spec: ProcessSpec) -> str | None:  # (a process of its own: tests/test_reload)
+        return f"{spec.entry}: cannot import" if "nope" in spec.entry else None
+
+    procs = Processes(env, log_dir=tmp_path, echo=None, root=None)
+    procs.spawn = no_spawn  # type: ignore[method-assign]
     sw = Swapper(procs, Topics("t"), None)
+    sw.check = checker  # type: ignore[method-assign]
     procs.children["modes"] = child("modes", "mode_manager", 5, entry="damn.modes:ModeManager")
     procs.children["b"] = child("b", "behavior", 6, entry="behaviors.scripted:Bump")
     assert await sw.swap(Swap(name="nobody")) == Refused(error="no process named 'nobody'")

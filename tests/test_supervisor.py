@@ -10,6 +10,7 @@ import subprocess
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -338,6 +339,87 @@ async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path)
         rep = await reports.wait(lambda r: r.seq > seq + 3, what="reports go on")
         assert rep.command is not None
         assert abs(rep.command + 0.05) < 2e-3
+        reports.close()
+    finally:
+        watcher.cancel()
+        await sup.shutdown()
+
+
+STEER_SRC = """
+from damn import TurnBehavior, bump
+from mine.helper import DESIRED
+
+class Steer(TurnBehavior):
+    def vote(self, inputs):
+        return bump(self.space, DESIRED, 0.03)
+"""
+
+
+async def test_reload_swaps_only_what_changed_and_a_broken_save_starts_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue #26: editing one module swapped every behavior of its folder, and a save
+    with a syntax error of a module the supervisor had imported started a replacement."""
+    from damn.deploy import load_deployment
+    from damn.deploy.reload import watch_and_swap
+    from damn.deploy.supervisor import Supervisor
+
+    monkeypatch.syspath_prepend(str(tmp_path))  # the supervisor imports mine.* (cached)
+    pkg = tmp_path / "mine"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "helper.py").write_text("DESIRED = 0.05\n")
+    (pkg / "steer.py").write_text(STEER_SRC)
+    (pkg / "other.py").write_text(BEHAVIOR_SRC.format(desired=0.0).replace("Steer", "Other"))
+    (tmp_path / "deployments").mkdir()
+    path = tmp_path / "deployments" / "r2.toml"
+    path.write_text(
+        'name = "r2"\nnamespace = "r2"\n'
+        '[[process]]\nname = "turn"\nentry = "damn.arbiter:ArbiterNode"\n'
+        'params = { kind = "turn", rate_hz = 20 }\n'
+        '[[process]]\nname = "steer"\nentry = "mine.steer:Steer"\nparams = { rate_hz = 20 }\n'
+        '[[process]]\nname = "other"\nentry = "mine.other:Other"\nparams = { rate_hz = 20 }\n'
+    )
+    sup = Supervisor(load_deployment(path), log_dir=tmp_path / "logs", echo=None, root=tmp_path)
+    await sup.start()
+    watcher = asyncio.ensure_future(watch_and_swap(sup, interval=0.1))
+    spawned: list[str] = []
+    spawn = sup.processes.spawn
+
+    async def counting_spawn(child: Any, extra_env: dict[str, str] | None = None) -> Any:
+        spawned.append(child.spec.name)
+        return await spawn(child, extra_env)
+
+    sup.processes.spawn = counting_spawn  # type: ignore[method-assign]
+    try:
+        assert sup.bus is not None
+        reports = Collector(sup.bus, "damn/r2/report/turn", ArbiterReport)
+        await reports.wait(
+            lambda r: statuses(r) == {"steer": "valid", "other": "valid"}, what="both valid"
+        )
+        steer_pid, other_pid = sup.children["steer"].pid, sup.children["other"].pid
+        # The helper steer imports changes: steer is swapped, other (same folder) stays.
+        (pkg / "helper.py").write_text("DESIRED = -0.05\n")
+        await wait_for(
+            lambda: any(e.startswith("steer reloaded") for e in sup.events), what="steer swapped"
+        )
+        assert sup.children["steer"].pid != steer_pid
+        assert sup.children["other"].pid == other_pid, sup.events
+        assert spawned == ["steer"], sup.events
+        # A broken save: refused in the checker process; nothing starts, steer counts.
+        mark = reports.last().seq
+        steer_pid = sup.children["steer"].pid
+        (pkg / "steer.py").write_text("this is not python(\n")
+        await wait_for(
+            lambda: any("reload refused" in e and "SyntaxError" in e for e in sup.events),
+            timeout=30,
+            what="the broken save refused",
+        )
+        assert spawned == ["steer"], sup.events  # no replacement was started
+        assert sup.children["steer"].pid == steer_pid
+        rep = await reports.wait(lambda r: r.seq > mark + 3, what="reports go on")
+        during = [r for r in reports.messages if mark < r.seq <= rep.seq]
+        assert all(statuses(r).get("steer") == "valid" for r in during)
         reports.close()
     finally:
         watcher.cancel()

@@ -22,11 +22,11 @@ from typing import Any
 
 from damn.bus import Bus
 from damn.control import Refused, Swap, SwapFailed, SwapReply
+from damn.deploy.entrycheck import check_entry
 from damn.deploy.processes import Child, Processes, tail
 from damn.deploy.readiness import READINESS, Readiness
 from damn.deploy.spec import ProcessSpec
 from damn.messages import NodeStatus
-from damn.node import load_entry
 from damn.topics import Topics
 
 
@@ -68,30 +68,35 @@ class Swapper:
             f"{self.topics.prefix}/node/bridge/*", NodeStatus, timeout=1.0
         )
 
-    async def swap(self, req: Swap) -> SwapReply:
+    async def check(self, spec: ProcessSpec) -> str | None:
+        """None if ``spec``'s entry imports in a checker process (with the environment
+        its process would get), else why not: nothing is started for a broken module."""
+        return await check_entry(spec.entry, self.root, self.procs.env_for(spec, None))
+
+    async def swap(self, req: Swap, *, checked: bool = False) -> SwapReply:
         """Carry out ``req`` (see the module); the reply says how it went. A second
-        swap of a name is refused while one runs."""
+        swap of a name is refused while one runs. ``checked``: the caller already
+        checked that the entry imports (:meth:`check`)."""
         if req.name in self.swapping:
             return Refused(error=f"a swap of {req.name!r} is already in progress")
         self.swapping.add(req.name)
         try:
-            return await self._swap(req)
+            return await self._swap(req, checked)
         finally:
             self.swapping.discard(req.name)
 
-    async def _swap(self, req: Swap) -> SwapReply:
+    async def _swap(self, req: Swap, checked: bool) -> SwapReply:
         name = req.name
         old = self.procs.children.get(name)
         if old is None:
             return Refused(error=f"no process named {name!r}")
-        spec = replacement_spec(old.spec, req.entry, req.params, req.replace_params)
-        try:
-            load_entry(spec.entry, self.root)
-        except Exception as e:  # a broken module (SyntaxError...) must not reach a child
-            return Refused(error=f"{spec.entry}: {type(e).__name__}: {e}")
         opener = READINESS.get(old.role)
         if opener is None:
             return Refused(error=f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap")
+        spec = replacement_spec(old.spec, req.entry, req.params, req.replace_params)
+        broken = None if checked else await self.check(spec)
+        if broken is not None:  # a broken module (SyntaxError...) must not reach a child
+            return Refused(error=broken)
         probe = await opener(self, name, old)
         try:
             return await self._replace(name, old, spec, req.timeout, probe)
