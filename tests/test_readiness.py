@@ -233,3 +233,45 @@ async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
     assert "already in progress" in r.error
     assert not procs.inflight
     assert procs.children["b"].proc.pid == 6  # type: ignore[union-attr]
+
+
+def zero(name: str, instance: str) -> BehaviorEntry:
+    return BehaviorEntry(name=name, status="zero_weight", weight=0.0, age_s=0.0, instance=instance)
+
+
+async def test_a_behavior_with_weight_0_is_ready_once_an_arbiter_classified_it() -> None:
+    """Issue #26: back_out (weight 0 in mode road) could never be swapped."""
+    watch = Watch()
+    probe = CountedByArbiter("back_out", watch)  # type: ignore[arg-type]
+    new = child("back_out", "behavior", 42)
+    me = f"{HOST}:42"
+    watch.queue.append(("k", report(1, [zero("back_out", "old:1")], mode="road")))
+    waiting = await probe.ready(new, me)  # not yet received: says why it cannot count
+    assert waiting is not None
+    assert "its weight is 0 on turn (mode road)" in waiting
+    cand = [zero("back_out", me)]
+    watch.queue.append(("k", report(2, [zero("back_out", "old:1")], candidates=cand, mode="road")))
+    assert await probe.ready(new, me) is None
+    assert probe.counted == ["turn"]
+    reply, said = await probe.done(new, me)
+    assert reply.status == "zero_weight"  # type: ignore[union-attr]
+    assert reply.arbiter == "turn"
+    assert "weight 0" in said
+
+
+async def test_weight_0_on_one_arbiter_is_not_ready_while_another_counts_the_old_one() -> None:
+    watch = Watch()
+    probe = CountedByArbiter("b", watch)  # type: ignore[arg-type]
+    new = child("b", "behavior", 42)
+    me = f"{HOST}:42"
+    cand = [zero("b", me)]
+    watch.queue.append(("k", report(1, [zero("b", "old:1")], candidates=cand)))
+    speed = report(1, [entry("b", "old:1")], arbiter="speed")
+    watch.queue.append(("k", speed))
+    waiting = await probe.ready(new, me)
+    assert waiting is not None
+    assert "weight is 0" not in waiting
+    watch.queue.append(("k", report(2, [entry("b", me)], arbiter="speed")))
+    assert await probe.ready(new, me) is None
+    assert probe.counted == ["speed"]
+    assert probe.status == "valid"

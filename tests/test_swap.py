@@ -153,6 +153,12 @@ async def test_an_arbiter_swap_never_stops_the_vehicle(demo: Up, tmp_path: Path)
     bridges = {st.name: st for st in await demo.bus.query("damn/demo/node/bridge/*", NodeStatus)}
     assert set(bridges) == {"bridge", "head_bridge"}  # the vehicle's and the camera head's
     assert bridges["bridge"].info["following_instance"].endswith(f":{r['pid']}")
+    # Issue #26: a behavior weighted 0 in this mode (back_out outside "recovery") swaps;
+    # the reply says its votes arrive, unweighted.
+    code, r, err = await swap(demo, "back_out", "--params", '{"rate_hz": 4}')
+    assert code == 0, err
+    assert r["status"] in ("zero_weight", "unknown"), r  # unknown: not in the table, default 0
+    assert r["params"]["rate_hz"] == 4
     hw.close()
     await down_leaves_nothing(demo, tmp_path)
 

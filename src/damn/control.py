@@ -173,6 +173,9 @@ class BehaviorSwapped(Swapped, frozen=True, kw_only=True, tag="swapped_behavior"
     cycles_without_command: int
     cycles_without_behavior: int
     handover_cycle: int | None
+    # How ``arbiter`` counted it: "valid", or "zero_weight" / "unknown" (its weight is
+    # 0 in the current mode wherever it is known: received and classified, unweighted).
+    status: str = "valid"
 
 
 class ArbiterSwapped(Swapped, frozen=True, kw_only=True, tag="swapped_arbiter"):

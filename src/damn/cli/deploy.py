@@ -286,6 +286,13 @@ def swap(
             f"{r['bridges_following']} bridges follow it, {r['watchdog_stops']} watchdog stops"
         )
         return
+    if r.get("status", "valid") != "valid":  # zero_weight or unknown: weight 0 in this mode
+        typer.echo(
+            f"swapped {name}: now pid {r['pid']} ({r['entry']}); {r['arbiter']!r} receives its "
+            f"votes, with weight 0 in the current mode ({r['cycles_without_command']} cycles "
+            f"without a command of {r['cycles']} during the swap)"
+        )
+        return
     typer.echo(
         f"swapped {name}: now pid {r['pid']} ({r['entry']}), counted by {r['arbiter']!r} "
         f"from cycle {r['handover_cycle']}; {r['cycles_without_command']} cycles without a "

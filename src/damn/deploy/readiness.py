@@ -5,9 +5,13 @@ polls its role's probe until the new process works:
 
 - ``behavior`` (:class:`CountedByArbiter`): an arbiter counts the new process's
   votes (by instance). The arbiter hands the name over only once they are valid,
-  so the old one counts until then. The reply says, from the arbiters' reports,
-  at which cycle the new one was first counted and how many cycles went without
-  a command or without the behavior (:func:`swap_proof`).
+  so the old one counts until then. A behavior whose weight is 0 in the current
+  mode (every arbiter that knows it reports it ``zero_weight``, or ``unknown``: not
+  in the table, default weight 0) is never valid: its replacement is ready once an
+  arbiter received and classified its votes (so too); the arbiter hands the name
+  over when the old one's votes go stale. The reply says, from the arbiters' reports, at which cycle the new
+  one was first counted and how many cycles went without a command or without
+  the behavior (:func:`swap_proof`).
 - ``arbiter`` (:class:`FollowedByBridges`): both arbiters publish while the new
   one comes up; ready once it published commands and every bridge that followed
   the old one follows it (their ``following_instance``). The bridges' watchdog
@@ -39,7 +43,7 @@ from damn.control import (
 )
 from damn.deploy.processes import Child
 from damn.gate import ENV_STANDBY
-from damn.messages import ArbiterReport, Handover, NodeStatus
+from damn.messages import ArbiterReport, BehaviorEntry, Handover, NodeStatus
 from damn.topics import Topics
 
 Query = Callable[[str], Awaitable[list[NodeStatus]]]
@@ -108,8 +112,14 @@ def swap_proof(name: str, instance: str, reports: list[ArbiterReport]) -> SwapPr
     )
 
 
+UNWEIGHTED = ("zero_weight", "unknown")
+"""A behavior's statuses in a report while its weight is 0 in the current mode (in the
+table with 0, or not in it with a default weight of 0)."""
+
+
 class CountedByArbiter:
-    """A behavior is ready once an arbiter counts its votes as valid (by instance)."""
+    """A behavior is ready once an arbiter counts its votes as valid (by instance), or,
+    while its weight is 0 everywhere it is known, once an arbiter classified them."""
 
     poll_s = 0.02
     tail_cycles = 3  # reports of the counting arbiter watched after the handover
@@ -120,8 +130,10 @@ class CountedByArbiter:
         self.name = name
         self.watch = watch  # every arbiter's reports, from before the replacement started
         self.counted: list[str] = []  # arbiters that counted the new instance
+        self.status = "valid"  # how the first of them counted it (or an UNWEIGHTED one)
         self.seen: set[str] = set()  # "instance=status" of name in the reports
         self.reports: list[ArbiterReport] = []
+        self.latest: dict[str, ArbiterReport] = {}  # per arbiter that knows name
 
     @classmethod
     async def open(cls, sw: Site, name: str, _old: Child) -> CountedByArbiter:
@@ -130,19 +142,47 @@ class CountedByArbiter:
             name, bus.subscribe(f"{sw.topics.prefix}/report/*", ArbiterReport, capacity=1 << 16)
         )
 
+    def lines(self, rep: ArbiterReport) -> list[BehaviorEntry]:
+        """The report's lines of this behavior (its owner and its candidates)."""
+        return [b for b in [*rep.behaviors, *rep.candidates] if b.name == self.name]
+
+    def unweighted(self) -> list[str]:
+        """If every arbiter that knows the behavior reports it with weight 0: where
+        (``"turn (mode road)"``...), else []."""
+        if not self.latest or any(
+            b.status not in UNWEIGHTED for rep in self.latest.values() for b in self.lines(rep)
+        ):
+            return []
+        return [f"{a} (mode {rep.mode or '?'})" for a, rep in sorted(self.latest.items())]
+
     async def ready(self, new: Child, instance: str) -> str | None:
         for _, rep in self.watch.drain():
             self.reports.append(rep)
-            for b in [*rep.behaviors, *rep.candidates]:
-                if b.name == self.name:
-                    self.seen.add(f"{b.instance}={b.status}")
-                if b.name == self.name and b.instance == instance and b.status == "valid":
+            mine = self.lines(rep)
+            if mine:
+                self.latest[rep.arbiter] = rep
+            for b in mine:
+                self.seen.add(f"{b.instance}={b.status}")
+                if b.instance == instance and b.status == "valid":
                     self.counted.append(rep.arbiter)
         if self.counted:
             return None
+        zero = self.unweighted()
+        if zero:
+            classified = [
+                (a, b.status)
+                for a, rep in sorted(self.latest.items())
+                for b in self.lines(rep)
+                if b.instance == instance
+            ]
+            if classified:  # received and classified: valid, but not weighted in this mode
+                self.counted = [a for a, _ in classified]
+                self.status = classified[0][1]
+                return None
+        why = f"; its weight is 0 on {', '.join(zero)}" if zero else ""
         return (
             f"no arbiter counted its votes (waited for instance {instance}; "
-            f"reports showed {sorted(self.seen) or 'nothing'})"
+            f"reports showed {sorted(self.seen) or 'nothing'}{why})"
         )
 
     async def done(self, new: Child, instance: str) -> tuple[AnySwapped, str]:
@@ -166,8 +206,10 @@ class CountedByArbiter:
             cycles_without_command=proof.cycles_without_command,
             cycles_without_behavior=proof.cycles_without_behavior,
             handover_cycle=proof.handover_cycle,
+            status=self.status,
         )
-        return reply, f"swapped {self.name}: now pid {new.pid}, counted by {self.counted[0]}"
+        how = "counted" if self.status == "valid" else "received (weight 0)"
+        return reply, f"swapped {self.name}: now pid {new.pid}, {how} by {self.counted[0]}"
 
     def failed(self, instance: str) -> SwapProof | None:
         self.reports += [rep for _, rep in self.watch.drain()]
