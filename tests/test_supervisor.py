@@ -448,3 +448,45 @@ async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
         assert sup.children["b1"].state == "running"  # the original stays
     finally:
         await sup.shutdown()
+
+
+async def test_record_started_before_up_waits_for_it_and_nothing_recorded_fails(
+    tmp_path: Path,
+) -> None:
+    """Issue #26: `damn record` before `damn up` recorded nothing and exited 0."""
+    env = dict(os.environ, DAMN_RUN_DIR=str(tmp_path / "run"), PYTHONUNBUFFERED="1")
+    env.pop("DAMN_ZENOH", None)
+    out, err = tmp_path / "early.mcap", tmp_path / "record.err"
+    args = ["record", "damn/sup/report/**", "--count", "5", "-o", str(out)]
+    with err.open("wb") as err_file:
+        rec = subprocess.Popen(  # noqa: ASYNC220  the test polls its sync handle
+            [sys.executable, "-m", "damn", *args],
+            env=env,
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=err_file,
+            start_new_session=True,
+        )
+    try:
+        await wait_for(
+            lambda: b"waiting for namespace sup to come up" in err.read_bytes(),
+            timeout=30,
+            what="the recorder waits",
+        )
+        async with damn_up(deployment(tmp_path), tmp_path, "sup") as u:
+            code = await asyncio.to_thread(rec.wait, 60)
+            said = err.read_text()
+            assert code == 0, said
+            stats = json.loads(said.strip().splitlines()[-1])
+            assert stats["messages"] == 5, said
+            # Nothing on the key: a clear line and exit 1.
+            r = await asyncio.to_thread(
+                u.damn, "record", "damn/sup/nothing/**", "--duration", "0.5", "-o",
+                str(tmp_path / "empty.mcap"),
+            )  # fmt: skip
+            assert r.returncode == 1, r.stderr
+            assert "recorded nothing on damn/sup/nothing/**" in r.stderr
+    finally:
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait()

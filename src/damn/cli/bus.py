@@ -17,7 +17,15 @@ from typing import Annotated, Any
 
 import typer
 
-from damn.cli.common import G, app, client_settings, fail, run_async, settings
+from damn.cli.common import (
+    G,
+    app,
+    client_settings,
+    explicit_connection,
+    fail,
+    run_async,
+    settings,
+)
 from damn.clock import NS
 from damn.settings import ZenohSettings
 from damn.topics import Topics, check_name
@@ -286,16 +294,25 @@ def record(
     duration: Annotated[float | None, typer.Option(help="Stop after this many seconds.")] = None,
     count: Annotated[int | None, typer.Option(help="Stop after this many messages.")] = None,
 ) -> None:
-    """Record damn messages to an MCAP file (opens in Foxglove; replays bit-exact)."""
+    """Record damn messages to an MCAP file (opens in Foxglove; replays bit-exact).
+
+    Started before ``damn up``, it waits for the namespace to come up (its run file),
+    then records. Exit 1 if it recorded nothing."""
+    from damn.deploy.runfiles import read_run_file, wait_run_file
     from damn.record import RecordStats
     from damn.record import record as do_record
     from damn.transport import open_zenoh
 
     stats = RecordStats(path=out, keyexpr=keyexpr)
     out.parent.mkdir(parents=True, exist_ok=True)
+    ns = key_namespace(keyexpr) or G.ns
+    wait = not explicit_connection() and read_run_file(ns) is None
 
     async def main() -> None:
-        transport = open_zenoh(client_settings())
+        if wait:
+            typer.echo(f"waiting for namespace {ns} to come up (`damn up`)", err=True)
+            await wait_run_file(ns)
+        transport = open_zenoh(client_settings(ns))
         try:
             typer.echo(f"recording {keyexpr} to {out}; Ctrl-C to stop", err=True)
             await do_record(
@@ -308,6 +325,19 @@ def record(
         run_async(main)
     finally:
         typer.echo(json.dumps(stats.as_dict(), default=str), err=True)
+    if stats.messages == 0:
+        fail(f"recorded nothing on {keyexpr} (namespace {ns!r}): is anything publishing?", code=1)
+
+
+def key_namespace(keyexpr: str) -> str | None:
+    """The namespace a key expression names (``damn/demo/**``: ``demo``), if one."""
+    parts = keyexpr.split("/")
+    if len(parts) < 2 or parts[0] != "damn":
+        return None
+    try:
+        return check_name(parts[1], "namespace")
+    except ValueError:  # a wildcard: no one namespace
+        return None
 
 
 @app.command()

@@ -107,15 +107,22 @@ def settings() -> ZenohSettings:
     return G.settings if G.settings is not None else ZenohSettings.from_env()
 
 
-def client_settings() -> ZenohSettings:
+def explicit_connection() -> bool:
+    """Whether the user said where to connect (``--connect`` or ``DAMN_ZENOH``): then no
+    run file decides it."""
+    return bool(settings().connect or os.environ.get("DAMN_ZENOH"))
+
+
+def client_settings(ns: str | None = None) -> ZenohSettings:
     """Settings for a short-lived client: a client of this host's router when a
-    deployment runs here (so it works while other hosts are unreachable)."""
+    deployment of namespace ``ns`` (default: ``--ns``) runs here (so it works while
+    other hosts are unreachable)."""
     from damn.deploy.supervisor import read_run_file
 
     st = settings()
-    info = read_run_file(G.ns)
+    info = read_run_file(ns or G.ns)
     router = info and (info.get("router") or info.get("hub"))
-    if router and not st.connect and not os.environ.get("DAMN_ZENOH"):
+    if router and not explicit_connection():
         # With [security], the run file (0600) carries this host's cli@<host> credentials
         # and, with [security.tls], the host's certificate files.
         saved = (info.get("settings") or {}) if info else {}

@@ -10,6 +10,7 @@ a run file whose pid is gone is no run file.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 from pathlib import Path
@@ -83,3 +84,13 @@ def running_namespaces() -> list[str]:
     if not d.is_dir():
         return []
     return sorted(p.stem for p in d.glob("*.json") if read_run_file(p.stem) is not None)
+
+
+async def wait_run_file(ns: str, poll_s: float = 0.2) -> dict[str, Any]:
+    """Until a supervisor of namespace ``ns`` runs here: its run file (``damn record``
+    started before ``damn up``)."""
+    while True:
+        info = read_run_file(ns)
+        if info is not None:
+            return info
+        await asyncio.sleep(poll_s)
