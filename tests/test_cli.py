@@ -165,3 +165,13 @@ async def test_pub_without_the_prefix_is_in_the_namespace(port: int, tmp_path: P
         assert "on damn/rover1/estop" in r.stderr, r.stderr
         await got.wait(lambda m: m.engaged, what="the e-stop in namespace rover1")
         got.close()
+
+
+def test_pub_refuses_a_type_its_key_does_not_carry() -> None:
+    """Issue #26: a ModeEvent published on estop sent both bridges degraded."""
+    r = damn("--ns", "t26", "pub", "estop", '{"type": "ModeEvent", "event": "x"}')
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == "error: key damn/t26/estop carries EStop, not 'ModeEvent'"
+    r = damn("--ns", "t26", "pub", "votes/turn/b", '{"type": "EStop", "engaged": true}')
+    assert r.returncode == 2
+    assert "carries Votes, TurnVotes" in r.stderr

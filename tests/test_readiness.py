@@ -221,6 +221,8 @@ async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
     procs.children["modes"] = child("modes", "mode_manager", 5, entry="damn.modes:ModeManager")
     procs.children["b"] = child("b", "behavior", 6, entry="behaviors.scripted:Bump")
     assert await sw.swap(Swap(name="nobody")) == Refused(error="no process named 'nobody'")
+    r = await sw.swap(Swap(name="mode"))  # a close match is suggested
+    assert r == Refused(error="no process named 'mode'; did you mean 'modes'?")
     r = await sw.swap(Swap(name="modes"))
     assert isinstance(r, Refused)
     assert "is a mode_manager" in r.error

@@ -490,3 +490,34 @@ async def test_record_started_before_up_waits_for_it_and_nothing_recorded_fails(
         if rec.poll() is None:
             os.killpg(rec.pid, signal.SIGKILL)
             rec.wait()
+
+
+MODES = """
+[modes]
+initial = "a"
+[modes.table.a]
+turn = { b1 = 1.0, b2 = 1.0 }
+[modes.table.b]
+turn = { b1 = 0.5 }
+"""
+
+
+async def test_runtime_commands_check_names_like_check_does(tmp_path: Path) -> None:
+    """Issue #26: `damn weights set turn nosuch 0.7` exited 0 and nosuch stayed."""
+    async with damn_up(deployment(tmp_path, MODES), tmp_path, "sup") as u:
+        r = await asyncio.to_thread(u.damn, "weights", "set", "turn", "b3", "0.7")
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.strip().endswith("did you mean 'b1'?") or "'b2'?" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+        r = await asyncio.to_thread(u.damn, "weights", "set", "trun", "b1", "0.7")
+        assert r.returncode == 2, r.stderr
+        assert "unknown arbiter 'trun'" in r.stderr
+        assert "did you mean 'turn'?" in r.stderr
+        r = await asyncio.to_thread(u.damn, "mode", "set", "bb")
+        assert r.returncode == 2, r.stderr
+        assert "unknown mode 'bb'" in r.stderr
+        r = await asyncio.to_thread(u.damn, "weights", "set", "turn", "b2", "0.7")
+        assert r.returncode == 0, r.stderr
+        r = await asyncio.to_thread(u.damn, "mode", "show")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["tables"]["turn"] == {"b1": 1.0, "b2": 0.7}

@@ -121,6 +121,39 @@ class Topics:
         return key.rsplit("/", 1)[-1]
 
 
+VOTES = ("Votes", "TurnVotes", "SpeedVotes", "GridVotes", "RegionVotes", "UtilityVotes")
+COMMANDS = ("Command", "TurnCommand", "SpeedCommand", "DriveCommand", "PanTiltCommand")
+STATES = ("VehicleState", "HeadState")
+
+CARRIES: dict[str, tuple[str, ...]] = {
+    "votes/*/*": VOTES,
+    "cmd/*": COMMANDS,
+    "report/*": ("ArbiterReport",),
+    "weights/*": ("WeightTable",),
+    "mode": ("ModeState",),
+    "event": ("ModeEvent",),
+    "state/*": STATES,
+    "estop": ("EStop",),
+    "clock": ("ClockTick",),
+    "teleop/*": ("TeleopCommand",),
+    "hw/*/cmd": COMMANDS,
+    "hw/*/state": STATES,
+    "sim/status": ("SimStatus",),
+    "handover/*/*": ("Handover",),
+}
+"""The message types (``type`` tags) each key of the scheme carries, by the key after
+``damn/<ns>/``; a key not listed (a sensor, a package's own) may carry any type."""
+
+
+def carried_by(key: str) -> tuple[str, ...] | None:
+    """The types concrete ``key`` (``damn/<ns>/...``) carries, None if any may."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    rest = parts[2]
+    return next((types for pat, types in CARRIES.items() if keyexpr_matches(pat, rest)), None)
+
+
 def keyexpr_matches(pattern: str, key: str) -> bool:
     """Whether concrete ``key`` is matched by ``pattern`` (Zenoh ``*`` and ``**``).
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -28,7 +29,7 @@ from damn.cli.common import (
 )
 from damn.clock import NS
 from damn.settings import ZenohSettings
-from damn.topics import Topics, check_name
+from damn.topics import Topics, carried_by, check_name
 from damn.version import __version__
 
 
@@ -126,11 +127,27 @@ def pub(
         obj = json.loads(message)
     except json.JSONDecodeError as e:
         fail(f"message is not JSON: {e}")
+    if not isinstance(obj, dict):
+        fail("message must be a JSON object with its 'type' tag")
+    carried = carried_by(key)
+    if carried is not None and obj.get("type") not in carried:
+        fail(f"key {key} carries {', '.join(carried)}, not {obj.get('type')!r}")
+    filled = with_header(obj, os.uname().nodename)
     try:
-        msg = from_builtins(obj)
+        msg = from_builtins(filled)
     except WireError as e:
         fail(f"message refused ({e.reason}): {e.detail}")
-    data = encode(msg)
+
+    def nth(i: int) -> bytes:
+        """The i-th publication: a fresh stamp and the next seq where the CLI set them."""
+        if i == 0:
+            return encode(msg)
+        again = (
+            {**filled, "seq": filled["seq"] + i} if "seq" not in obj and "seq" in filled else filled
+        )
+        if "stamp_ns" not in obj and "stamp_ns" in filled:
+            again = {**again, "stamp_ns": time.time_ns()}
+        return encode(from_builtins(again))
 
     async def main() -> None:
         transport = open_zenoh(client_settings())
@@ -138,7 +155,7 @@ def pub(
             p = transport.publisher(key)
             await asyncio.sleep(delay)
             for i in range(repeat):
-                p.put(data)
+                p.put(nth(i))
                 if i + 1 < repeat:
                     await asyncio.sleep(1.0 / rate)
             await asyncio.sleep(0.1)  # let Zenoh flush before closing
@@ -147,6 +164,21 @@ def pub(
 
     run_async(main)
     typer.echo(f"published {type(msg).__name__} on {key} x{repeat}", err=True)
+
+
+def with_header(obj: dict[str, Any], host: str) -> dict[str, Any]:
+    """``obj`` with the header fields its type has and it leaves out: ``stamp_ns`` now,
+    ``seq`` 1, ``source`` ``cli@<host>``."""
+    import msgspec
+
+    from damn.messages import MESSAGE_TYPES
+
+    cls = MESSAGE_TYPES.get(str(obj.get("type")))
+    if cls is None:
+        return obj
+    names = {f.name for f in msgspec.structs.fields(cls)}
+    fill = {"stamp_ns": time.time_ns(), "seq": 1, "source": f"cli@{host}"}
+    return {**{k: v for k, v in fill.items() if k in names}, **obj}
 
 
 @app.command()
@@ -215,8 +247,6 @@ def engage(
 ) -> None:
     """Re-engage MAVLink bridges after a pilot took over: they send moving setpoints again
     once the vehicle is in GUIDED (PX4: OFFBOARD) and armed. Exit 1 if none answered."""
-    import os
-
     from damn.messages import Codec, NodeStatus, WireError
     from damn.transport import open_zenoh
 

@@ -178,3 +178,12 @@ def parse_params(param: list[str] | None, params_json: str | None) -> dict[str, 
         except json.JSONDecodeError:
             out[key] = raw
     return out
+
+
+def unknown(what: str, name: str, known: list[str]) -> None:
+    """Exit 2 with one line: ``name`` is no known ``what``, and the closest known one."""
+    import difflib
+
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    fail(f"unknown {what} {name!r} (known: {', '.join(sorted(known)) or 'none'}){hint}")

@@ -18,7 +18,7 @@ from typing import Annotated, Any
 
 import typer
 
-from damn.cli.common import G, app, client_settings, fail, parse_params, run_async
+from damn.cli.common import G, app, client_settings, fail, parse_params, run_async, unknown
 from damn.topics import Topics
 
 HOST_HELP = "Supervisor host (default: the one running here, else localhost)."
@@ -401,9 +401,46 @@ def mode_show() -> None:
     typer.echo(json.dumps({k: r[k] for k in ("mode", "version", "tables")}, indent=2))
 
 
+def _running_modes() -> Any:
+    """The ``[modes]`` of the deployment running here (None: none, or not known here)."""
+    from damn.deploy import DeploymentError, load_deployment
+    from damn.deploy.supervisor import read_run_file
+
+    info = read_run_file(G.ns)
+    if info is None or not info.get("deployment"):
+        return None
+    try:
+        return load_deployment(info["deployment"]).modes
+    except (DeploymentError, OSError):
+        return None
+
+
+def _running_behaviors() -> list[str]:
+    """The behaviors of the running deployment: the supervisor's processes of role
+    behavior and every behavior in a mode table."""
+    from damn.deploy.supervisor import control, read_run_file
+
+    names: set[str] = set()
+    modes = _running_modes()
+    if modes is not None:
+        names.update(b for t in modes.table.values() for w in t.values() for b in w)
+    info = read_run_file(G.ns)
+    if info is not None:
+        st, host = client_settings(), str(info.get("host", "localhost"))
+        try:
+            r = run_async(lambda: control(st, G.ns, host, {"op": "ps"}, timeout=1.0))
+        except LookupError:
+            r = {}
+        names.update(row["name"] for row in r.get("rows", []) if row.get("role") == "behavior")
+    return sorted(names)
+
+
 @mode_app.command("set")
 def mode_set(mode: Annotated[str, typer.Argument(help="Mode name.")]) -> None:
     """Switch to MODE (arbiters apply its tables at their next cycle)."""
+    modes = _running_modes()
+    if modes is not None and mode not in modes.table:
+        unknown("mode", mode, list(modes.table))
     r = _modes_ctl({"op": "set_mode", "mode": mode})
     typer.echo(f"mode {r['mode']} (version {r['version']})")
 
@@ -415,5 +452,13 @@ def weights_set(
     value: Annotated[float, typer.Argument(help="Weight >= 0.")],
 ) -> None:
     """Override one behavior's weight in the current mode (exclusive groups are enforced)."""
+    modes = _running_modes()
+    if modes is not None:
+        arbiters = sorted({a for t in modes.table.values() for a in t})
+        if arbiter not in arbiters:
+            unknown("arbiter", arbiter, arbiters)
+    behaviors = _running_behaviors()
+    if behaviors and behavior not in behaviors:
+        unknown("behavior", behavior, behaviors)
     r = _modes_ctl({"op": "set_weight", "arbiter": arbiter, "behavior": behavior, "value": value})
     typer.echo(f"{arbiter}.{behavior} = {value:g} in mode {r['mode']} (version {r['version']})")

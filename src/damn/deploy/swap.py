@@ -15,6 +15,7 @@ instance (``host:pid``), which the arbiters and bridges hand over to.
 from __future__ import annotations
 
 import asyncio
+import difflib
 import socket
 import time
 from pathlib import Path
@@ -89,7 +90,9 @@ class Swapper:
         name = req.name
         old = self.procs.children.get(name)
         if old is None:
-            return Refused(error=f"no process named {name!r}")
+            close = difflib.get_close_matches(name, list(self.procs.children), n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            return Refused(error=f"no process named {name!r}{hint}")
         opener = READINESS.get(old.role)
         if opener is None:
             return Refused(error=f"{name!r} is a {old.role}: behaviors, arbiters and bridges swap")
