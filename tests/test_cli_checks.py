@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from damn.topics import carried_by
@@ -30,3 +32,24 @@ def test_pub_fills_the_header_fields_left_out() -> None:
     assert msg.stamp_ns > 0
     kept = with_header({"type": "EStop", "engaged": True, "source": "me", "stamp_ns": 5}, "h")
     assert (kept["source"], kept["stamp_ns"]) == ("me", 5)
+
+
+def test_with_two_deployments_running_a_bare_command_asks_for_ns(
+    tmp_path: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue #26: bare `damn ps` asked namespace default for 12 s, then failed."""
+    import json
+    import os
+
+    from typer.testing import CliRunner
+
+    from damn.cli import app
+
+    monkeypatch.setenv("DAMN_RUN_DIR", str(tmp_path))
+    monkeypatch.delenv("DAMN_NS", raising=False)
+    for ns in ("alpha", "beta"):  # two live run files (this process's pid)
+        (tmp_path / f"{ns}.json").write_text(json.dumps({"namespace": ns, "pid": os.getpid()}))
+    for args in (["ps"], ["weights", "set", "turn", "avoid", "0.5"], ["mode", "set", "road"]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 2, (args, r.output)
+        assert "2 deployments run here (alpha, beta): pass --ns NAME" in r.output

@@ -36,6 +36,7 @@ T = TypeVar("T")
 class _Globals:
     settings: ZenohSettings | None = None
     ns: str = "default"
+    ns_given: bool = False  # by --ns or DAMN_NS (else: the one running here, or default)
 
 
 G = _Globals()
@@ -88,6 +89,7 @@ def _main(
             )
         )
     try:
+        G.ns_given = bool(ns or os.environ.get("DAMN_NS"))
         G.ns = ns or os.environ.get("DAMN_NS") or _local_namespace() or "default"
         Topics(G.ns)
     except ValueError as e:
@@ -187,3 +189,15 @@ def unknown(what: str, name: str, known: list[str]) -> None:
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     fail(f"unknown {what} {name!r} (known: {', '.join(sorted(known)) or 'none'}){hint}")
+
+
+def require_namespace() -> None:
+    """Exit 2 if no namespace was given and several deployments run here: a command
+    that asks a running deployment must not guess (it would ask ``default``)."""
+    from damn.deploy.supervisor import running_namespaces
+
+    if G.ns_given:
+        return
+    running = running_namespaces()
+    if len(running) > 1:
+        fail(f"{len(running)} deployments run here ({', '.join(running)}): pass --ns NAME")

@@ -18,7 +18,16 @@ from typing import Annotated, Any
 
 import typer
 
-from damn.cli.common import G, app, client_settings, fail, parse_params, run_async, unknown
+from damn.cli.common import (
+    G,
+    app,
+    client_settings,
+    fail,
+    parse_params,
+    require_namespace,
+    run_async,
+    unknown,
+)
 from damn.topics import Topics
 
 HOST_HELP = "Supervisor host (default: the one running here, else localhost)."
@@ -176,6 +185,7 @@ def _ctl(request: dict[str, Any], host: str | None = None, timeout: float = 30.0
     machine, else ``localhost``)."""
     from damn.deploy.supervisor import control, read_run_file
 
+    require_namespace()
     st = client_settings()
     if host is None:
         info = read_run_file(G.ns)
@@ -369,6 +379,8 @@ app.add_typer(weights_app, name="weights")
 
 
 def _modes_ctl(request: dict[str, Any]) -> dict[str, Any]:
+    require_namespace()
+
     async def main() -> list[tuple[str, bytes]]:
         from damn.transport import open_zenoh
 
@@ -438,6 +450,7 @@ def _running_behaviors() -> list[str]:
 @mode_app.command("set")
 def mode_set(mode: Annotated[str, typer.Argument(help="Mode name.")]) -> None:
     """Switch to MODE (arbiters apply its tables at their next cycle)."""
+    require_namespace()
     modes = _running_modes()
     if modes is not None and mode not in modes.table:
         unknown("mode", mode, list(modes.table))
@@ -452,6 +465,7 @@ def weights_set(
     value: Annotated[float, typer.Argument(help="Weight >= 0.")],
 ) -> None:
     """Override one behavior's weight in the current mode (exclusive groups are enforced)."""
+    require_namespace()
     modes = _running_modes()
     if modes is not None:
         arbiters = sorted({a for t in modes.table.values() for a in t})
