@@ -400,8 +400,10 @@ async def test_reload_swaps_only_what_changed_and_a_broken_save_starts_nothing(
         steer_pid, other_pid = sup.children["steer"].pid, sup.children["other"].pid
         # The helper steer imports changes: steer is swapped, other (same folder) stays.
         (pkg / "helper.py").write_text("DESIRED = -0.05\n")
-        await wait_for(
-            lambda: any(e.startswith("steer reloaded") for e in sup.events), what="steer swapped"
+        await wait_for(  # a checker process, then the replacement's start-up: slow under load
+            lambda: any(e.startswith("steer reloaded") for e in sup.events),
+            timeout=60,
+            what="steer swapped",
         )
         assert sup.children["steer"].pid != steer_pid
         assert sup.children["other"].pid == other_pid, sup.events
