@@ -205,14 +205,24 @@ def test_the_replacement_spec_merges_or_replaces_params_and_leaves_the_group() -
 
 
 async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
-    def no_env(spec: ProcessSpec | None, user: str | None) -> dict[str, str]:
+    def env(spec: ProcessSpec | None, user: str | None) -> dict[str, str]:
         raise AssertionError("nothing may start")
 
-    procs = Processes(no_env, log_dir=tmp_path, echo=None, root=None)
+    async def no_spawn(child: Child, extra_env: dict[str, str] | None = None) -> Any:
+        raise AssertionError("nothing may start")
+
+    async def checker(spec: ProcessSpec) -> str | None:  # (a process of its own: tests/test_reload)
+        return f"{spec.entry}: cannot import" if "nope" in spec.entry else None
+
+    procs = Processes(env, log_dir=tmp_path, echo=None, root=None)
+    procs.spawn = no_spawn  # type: ignore[method-assign]
     sw = Swapper(procs, Topics("t"), None)
+    sw.check = checker  # type: ignore[method-assign]
     procs.children["modes"] = child("modes", "mode_manager", 5, entry="damn.modes:ModeManager")
     procs.children["b"] = child("b", "behavior", 6, entry="behaviors.scripted:Bump")
     assert await sw.swap(Swap(name="nobody")) == Refused(error="no process named 'nobody'")
+    r = await sw.swap(Swap(name="mode"))  # a close match is suggested
+    assert r == Refused(error="no process named 'mode'; did you mean 'modes'?")
     r = await sw.swap(Swap(name="modes"))
     assert isinstance(r, Refused)
     assert "is a mode_manager" in r.error
@@ -225,3 +235,45 @@ async def test_a_swap_refuses_before_starting_anything(tmp_path: Path) -> None:
     assert "already in progress" in r.error
     assert not procs.inflight
     assert procs.children["b"].proc.pid == 6  # type: ignore[union-attr]
+
+
+def zero(name: str, instance: str) -> BehaviorEntry:
+    return BehaviorEntry(name=name, status="zero_weight", weight=0.0, age_s=0.0, instance=instance)
+
+
+async def test_a_behavior_with_weight_0_is_ready_once_an_arbiter_classified_it() -> None:
+    """Issue #26: back_out (weight 0 in mode road) could never be swapped."""
+    watch = Watch()
+    probe = CountedByArbiter("back_out", watch)  # type: ignore[arg-type]
+    new = child("back_out", "behavior", 42)
+    me = f"{HOST}:42"
+    watch.queue.append(("k", report(1, [zero("back_out", "old:1")], mode="road")))
+    waiting = await probe.ready(new, me)  # not yet received: says why it cannot count
+    assert waiting is not None
+    assert "its weight is 0 on turn (mode road)" in waiting
+    cand = [zero("back_out", me)]
+    watch.queue.append(("k", report(2, [zero("back_out", "old:1")], candidates=cand, mode="road")))
+    assert await probe.ready(new, me) is None
+    assert probe.counted == ["turn"]
+    reply, said = await probe.done(new, me)
+    assert reply.status == "zero_weight"  # type: ignore[union-attr]
+    assert reply.arbiter == "turn"
+    assert "weight 0" in said
+
+
+async def test_weight_0_on_one_arbiter_is_not_ready_while_another_counts_the_old_one() -> None:
+    watch = Watch()
+    probe = CountedByArbiter("b", watch)  # type: ignore[arg-type]
+    new = child("b", "behavior", 42)
+    me = f"{HOST}:42"
+    cand = [zero("b", me)]
+    watch.queue.append(("k", report(1, [zero("b", "old:1")], candidates=cand)))
+    speed = report(1, [entry("b", "old:1")], arbiter="speed")
+    watch.queue.append(("k", speed))
+    waiting = await probe.ready(new, me)
+    assert waiting is not None
+    assert "weight is 0" not in waiting
+    watch.queue.append(("k", report(2, [entry("b", me)], arbiter="speed")))
+    assert await probe.ready(new, me) is None
+    assert probe.counted == ["speed"]
+    assert probe.status == "valid"

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -344,6 +345,89 @@ async def test_reload_swaps_a_behavior_when_its_file_is_replaced(tmp_path: Path)
         await sup.shutdown()
 
 
+STEER_SRC = """
+from damn import TurnBehavior, bump
+from mine.helper import DESIRED
+
+class Steer(TurnBehavior):
+    def vote(self, inputs):
+        return bump(self.space, DESIRED, 0.03)
+"""
+
+
+async def test_reload_swaps_only_what_changed_and_a_broken_save_starts_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue #26: editing one module swapped every behavior of its folder, and a save
+    with a syntax error of a module the supervisor had imported started a replacement."""
+    from damn.deploy import load_deployment
+    from damn.deploy.reload import watch_and_swap
+    from damn.deploy.supervisor import Supervisor
+
+    monkeypatch.syspath_prepend(str(tmp_path))  # the supervisor imports mine.* (cached)
+    pkg = tmp_path / "mine"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "helper.py").write_text("DESIRED = 0.05\n")
+    (pkg / "steer.py").write_text(STEER_SRC)
+    (pkg / "other.py").write_text(BEHAVIOR_SRC.format(desired=0.0).replace("Steer", "Other"))
+    (tmp_path / "deployments").mkdir()
+    path = tmp_path / "deployments" / "r2.toml"
+    path.write_text(
+        'name = "r2"\nnamespace = "r2"\n'
+        '[[process]]\nname = "turn"\nentry = "damn.arbiter:ArbiterNode"\n'
+        'params = { kind = "turn", rate_hz = 20 }\n'
+        '[[process]]\nname = "steer"\nentry = "mine.steer:Steer"\nparams = { rate_hz = 20 }\n'
+        '[[process]]\nname = "other"\nentry = "mine.other:Other"\nparams = { rate_hz = 20 }\n'
+    )
+    sup = Supervisor(load_deployment(path), log_dir=tmp_path / "logs", echo=None, root=tmp_path)
+    await sup.start()
+    watcher = asyncio.ensure_future(watch_and_swap(sup, interval=0.1))
+    spawned: list[str] = []
+    spawn = sup.processes.spawn
+
+    async def counting_spawn(child: Any, extra_env: dict[str, str] | None = None) -> Any:
+        spawned.append(child.spec.name)
+        return await spawn(child, extra_env)
+
+    sup.processes.spawn = counting_spawn  # type: ignore[method-assign]
+    try:
+        assert sup.bus is not None
+        reports = Collector(sup.bus, "damn/r2/report/turn", ArbiterReport)
+        await reports.wait(
+            lambda r: statuses(r) == {"steer": "valid", "other": "valid"}, what="both valid"
+        )
+        steer_pid, other_pid = sup.children["steer"].pid, sup.children["other"].pid
+        # The helper steer imports changes: steer is swapped, other (same folder) stays.
+        (pkg / "helper.py").write_text("DESIRED = -0.05\n")
+        await wait_for(  # a checker process, then the replacement's start-up: slow under load
+            lambda: any(e.startswith("steer reloaded") for e in sup.events),
+            timeout=60,
+            what="steer swapped",
+        )
+        assert sup.children["steer"].pid != steer_pid
+        assert sup.children["other"].pid == other_pid, sup.events
+        assert spawned == ["steer"], sup.events
+        # A broken save: refused in the checker process; nothing starts, steer counts.
+        mark = reports.last().seq
+        steer_pid = sup.children["steer"].pid
+        (pkg / "steer.py").write_text("this is not python(\n")
+        await wait_for(
+            lambda: any("reload refused" in e and "SyntaxError" in e for e in sup.events),
+            timeout=30,
+            what="the broken save refused",
+        )
+        assert spawned == ["steer"], sup.events  # no replacement was started
+        assert sup.children["steer"].pid == steer_pid
+        rep = await reports.wait(lambda r: r.seq > mark + 3, what="reports go on")
+        during = [r for r in reports.messages if mark < r.seq <= rep.seq]
+        assert all(statuses(r).get("steer") == "valid" for r in during)
+        reports.close()
+    finally:
+        watcher.cancel()
+        await sup.shutdown()
+
+
 async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
     from damn.deploy import load_deployment
     from damn.deploy.supervisor import Supervisor
@@ -366,3 +450,76 @@ async def test_cancelled_swap_leaves_no_process_behind(tmp_path: Path) -> None:
         assert sup.children["b1"].state == "running"  # the original stays
     finally:
         await sup.shutdown()
+
+
+async def test_record_started_before_up_waits_for_it_and_nothing_recorded_fails(
+    tmp_path: Path,
+) -> None:
+    """Issue #26: `damn record` before `damn up` recorded nothing and exited 0."""
+    env = dict(os.environ, DAMN_RUN_DIR=str(tmp_path / "run"), PYTHONUNBUFFERED="1")
+    env.pop("DAMN_ZENOH", None)
+    out, err = tmp_path / "early.mcap", tmp_path / "record.err"
+    args = ["record", "damn/sup/report/**", "--count", "5", "-o", str(out)]
+    with err.open("wb") as err_file:
+        rec = subprocess.Popen(  # noqa: ASYNC220  the test polls its sync handle
+            [sys.executable, "-m", "damn", *args],
+            env=env,
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=err_file,
+            start_new_session=True,
+        )
+    try:
+        await wait_for(
+            lambda: b"waiting for namespace sup to come up" in err.read_bytes(),
+            timeout=30,
+            what="the recorder waits",
+        )
+        async with damn_up(deployment(tmp_path), tmp_path, "sup") as u:
+            code = await asyncio.to_thread(rec.wait, 60)
+            said = err.read_text()
+            assert code == 0, said
+            stats = json.loads(said.strip().splitlines()[-1])
+            assert stats["messages"] == 5, said
+            # Nothing on the key: a clear line and exit 1.
+            r = await asyncio.to_thread(
+                u.damn, "record", "damn/sup/nothing/**", "--duration", "0.5", "-o",
+                str(tmp_path / "empty.mcap"),
+            )  # fmt: skip
+            assert r.returncode == 1, r.stderr
+            assert "recorded nothing on damn/sup/nothing/**" in r.stderr
+    finally:
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait()
+
+
+MODES = """
+[modes]
+initial = "a"
+[modes.table.a]
+turn = { b1 = 1.0, b2 = 1.0 }
+[modes.table.b]
+turn = { b1 = 0.5 }
+"""
+
+
+async def test_runtime_commands_check_names_like_check_does(tmp_path: Path) -> None:
+    """Issue #26: `damn weights set turn nosuch 0.7` exited 0 and nosuch stayed."""
+    async with damn_up(deployment(tmp_path, MODES), tmp_path, "sup") as u:
+        r = await asyncio.to_thread(u.damn, "weights", "set", "turn", "b3", "0.7")
+        assert r.returncode == 2, r.stderr
+        assert r.stderr.strip().endswith("did you mean 'b1'?") or "'b2'?" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+        r = await asyncio.to_thread(u.damn, "weights", "set", "trun", "b1", "0.7")
+        assert r.returncode == 2, r.stderr
+        assert "unknown arbiter 'trun'" in r.stderr
+        assert "did you mean 'turn'?" in r.stderr
+        r = await asyncio.to_thread(u.damn, "mode", "set", "bb")
+        assert r.returncode == 2, r.stderr
+        assert "unknown mode 'bb'" in r.stderr
+        r = await asyncio.to_thread(u.damn, "weights", "set", "turn", "b2", "0.7")
+        assert r.returncode == 0, r.stderr
+        r = await asyncio.to_thread(u.damn, "mode", "show")
+        assert r.returncode == 0, r.stderr
+        assert json.loads(r.stdout)["tables"]["turn"] == {"b1": 1.0, "b2": 0.7}
