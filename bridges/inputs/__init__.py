@@ -1,0 +1,1 @@
+"""Input bridges: a robot's own sensors turned into the wire types the simulator publishes."""
