@@ -10,6 +10,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from bridges.inputs.freshness import Freshness
 from bridges.inputs.scans import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_GLOBAL,
@@ -259,3 +260,24 @@ def test_obstacle_distance_refusals(change: dict, reason: str) -> None:  # type:
     with pytest.raises(Refused) as e:
         obstacle_distance_to_rangescan(**kw)  # type: ignore[arg-type]
     assert e.value.reason == reason
+
+
+# --------------------------------------------------------------------------- freshness
+
+
+def test_freshness_refuses_repeats_old_and_future_stamps() -> None:
+    s = 1_000_000_000
+    f = Freshness(max_age_s=0.5, future_s=0.2, reboot_s=3.0)
+    now = 1_700_000_000 * s  # the receiver's clock (UNIX ns)
+    assert f.check("a", now - s // 10, now) == ("", now - s // 10)  # UNIX stamp, 0.1 s old
+    assert f.check("a", now - s // 10, now) == ("stale", 0)  # the same reading again
+    assert f.check("b", now - s, now) == ("old", 0)
+    assert f.check("b", now + s, now) == ("future", 0)
+    # boot-time stamps: the least-delayed reading sets the offset (5 s of boot = now)
+    assert f.check("c", 5 * s, now) == ("", now)
+    assert f.check("c", 6 * s, now + s + s // 10) == ("", now + s)  # 0.1 s in transit: kept
+    assert f.check("c", 7 * s, now + 3 * s) == ("old", 0)  # 1 s late
+    assert f.check("c", 1 * s, now + 20 * s) == (
+        "",
+        now + 20 * s,
+    )  # 5 s back (> reboot_s): a reboot
