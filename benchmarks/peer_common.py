@@ -142,7 +142,8 @@ class ArbiterLogic:
 
     OUTPUTS = ("cmd_turn", "cmd_speed", "report_turn", "report_speed", "drive")
 
-    def __init__(self, n: int, mode: str) -> None:
+    def __init__(self, n: int, mode: str, clock: Callable[[], int] = time.time_ns) -> None:
+        """``clock``: the time in ns (wall time in the peers; a test's own in unit tests)."""
         from damn.arbiter import ArbiterConfig, SpeedCore, TurnCore
         from damn.messages import (
             ArbiterReport,
@@ -170,30 +171,31 @@ class ArbiterLogic:
         self.rc: Codec[ArbiterReport] = Codec(ArbiterReport)
         self.dc: Codec[DriveCommand] = Codec(DriveCommand)
         self._types = (TurnCommand, SpeedCommand, DriveCommand)
+        self.clock = clock
 
     def offer(self, core: int, source: str, data: bytes) -> float | None:
         """Keep a vote; on arrival, the delay (s) before the next cycle (0: now), else None."""
         self.pending[core][source] = data
         if not self.on_arrival:
             return None
-        gap = time.time_ns() - self.last_ns
+        gap = self.clock() - self.last_ns
         return 0.0 if gap >= MIN_INTERVAL_NS else (MIN_INTERVAL_NS - gap) / 1e9
 
     def tick_due(self) -> bool:
         """On the fixed-rate timer: cycle (always in rate mode; on arrival, if idle)."""
-        return not self.on_arrival or time.time_ns() - self.last_ns >= self.period_ns
+        return not self.on_arrival or self.clock() - self.last_ns >= self.period_ns
 
     def cycle(self) -> Iterator[tuple[str, bytes]]:
         """Ingest and decide; yields the commands, then the reports (encoded as the
         caller publishes them, so the commands go out first, as in ``ArbiterNode``)."""
         turn_cmd, speed_cmd, drive_cmd = self._types
-        now = time.time_ns()
+        now = self.clock()
         self.last_ns = now
         for i, core in enumerate(self.cores):
             for data in self.pending[i].values():
                 core.offer(self.vote_codecs[i].decode(data), now)
             self.pending[i].clear()
-        now = time.time_ns()
+        now = self.clock()
         self.cycles += 1
         results = [core.cycle(now, None) for core in self.cores]
         k, v = (r.command for r in results)

@@ -28,6 +28,7 @@ from benchmarks.chain import (
     expected_curvatures,
 )
 from benchmarks.peer_common import (
+    MIN_INTERVAL_NS,
     ArbiterLogic,
     BridgeLogic,
     Feed,
@@ -78,14 +79,17 @@ def test_arbiter_logic_fuses_to_the_expected_levels(n: int) -> None:
 
 
 def test_arbiter_logic_on_arrival_defers_early_votes() -> None:
-    logic = ArbiterLogic(1, "arrival")
+    now = [1_800_000_000 * 10**9]  # the test's clock (ns): no wall time in the assertions
+    logic = ArbiterLogic(1, "arrival", clock=lambda: now[0])
     sender = VoteSender(PROBE)
     assert logic.offer(0, PROBE, sender.turn(sender.bump(0.0))) == 0.0  # idle: cycle now
     list(logic.cycle())
+    now[0] += 500_000  # a vote 0.5 ms after the cycle: deferred for the rest of the interval
     delay = logic.offer(0, PROBE, sender.turn(sender.bump(0.0)))
-    assert delay is not None
-    assert 0.0 < delay <= 0.002  # within 2 ms of the last cycle
+    assert delay == pytest.approx((MIN_INTERVAL_NS - 500_000) / 1e9)
     assert not logic.tick_due()  # the fallback timer waits for a full period
+    now[0] += MIN_INTERVAL_NS  # past the interval: cycle now
+    assert logic.offer(0, PROBE, sender.turn(sender.bump(0.0))) == 0.0
     assert ArbiterLogic(1, "rate").offer(0, PROBE, sender.turn(sender.bump(0.0))) is None
 
 
