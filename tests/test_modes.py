@@ -113,6 +113,7 @@ async def test_arbiter_applies_mode_change_next_cycle_and_restarted_arbiter_asks
     core, store = arb.cores[0], arb.stores[0]
     assert store.mode == "road"
     assert store.weights == SPEC["table"]["road"]["turn"]
+    await wait_all_idle()  # the arbiter's first cycle (at start, on the manual clock) is done
     before = core.seq
     mm.set_mode("offroad", "test")
     await wait_all_idle()
