@@ -68,7 +68,7 @@ def _garbage() -> dict[str, list[bytes]]:
 
     def variant(**changes: object) -> bytes:
         d = json.loads(json.dumps(good, default=lambda b: None))
-        d["votes"] = good["votes"]
+        d.update({k: v for k, v in good.items() if isinstance(v, bytes)})  # votes, veto
         d.update(changes)
         return msgspec.msgpack.encode(d)
 
